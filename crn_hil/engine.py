@@ -22,7 +22,7 @@ from crn_hil.geometry import Geometry, make_geometry
 from crn_hil.interference import InterferenceSource, SynthesizedInterference
 from crn_hil.matching import best_matching, utility
 from crn_hil.messages import Feedback, NodeEstimate, TrackState
-from crn_hil.node import Node
+from crn_hil.node import Node, process_all
 from crn_hil.policies import make_halves, resolve_params
 from crn_hil.policies.base import PolicySetup
 from crn_hil.scenario import Scenario
@@ -163,9 +163,7 @@ def run_trial(
         )
         _check_channels(channels, scenario.channels.count, policy_id, k)
         emulated = emulator.step(k, channels, gates)
-        estimates = [
-            node.process(block) for node, block in zip(nodes, emulated.blocks, strict=True)
-        ]
+        estimates = process_all(nodes, emulated.blocks)
         truth_next = None
         if cc_half.needs_truth and k + 1 < scenario.run.frames:
             truth_next = emulator.true_sinr(k + 1)

@@ -5,7 +5,8 @@ A block is stored as interleaved int16 I/Q (SigMF ``ci16_le``) with one float sc
 a distributed run and a replay all see identical samples.
 
 Also here: fast circular complex Gaussian samples (thermal noise, interference), drawn by
-the exact polar (Box-Muller) construction, which costs a third of ``standard_normal``.
+the exact polar (Box-Muller) construction on raw generator words, a fifth of the cost
+of ``standard_normal``.
 """
 
 from __future__ import annotations
@@ -15,7 +16,9 @@ import numpy as np
 FULL_SCALE = 32767
 _INV_FULL_SCALE = 1.0 / FULL_SCALE
 
-PHASE_BITS = 16
+PHASE_BITS = 10
+AMPLITUDE_BITS = 32 - PHASE_BITS
+_PHASE_MASK = np.uint32(2**PHASE_BITS - 1)
 _PHASORS = np.exp(2j * np.pi * np.arange(2**PHASE_BITS) / 2**PHASE_BITS).astype(np.complex64)
 _PHASORS.setflags(write=False)
 
@@ -58,19 +61,22 @@ def complex_gaussian(rng: np.random.Generator, shape: tuple[int, ...], power) ->
     """Circular complex Gaussian samples, complex64 ``shape``, mean power ``power``.
 
     ``power`` is a scalar or broadcasts against ``shape`` (e.g. one level per channel).
-    Polar construction: |z|^2 = -power * ln(1 - u) is exponential (u uniform, float32, so the
-    amplitude tail is cut at 16.6x the mean power, probability 6e-8) and the phase is
-    uniform on a 2^16-point circle (phase step 1e-4 rad; its error is ~90 dB below the
-    sample, under the ci16 quantisation).
+    Polar construction from one 32-bit word of the generator per sample (half a raw 64-bit
+    draw): the top 22 bits give u uniform on [0, 1), |z|^2 = -power * ln(1 - u) is
+    exponential (tail cut at 15.2x the mean power, probability 2.4e-7); the low 10 bits
+    give the phase, uniform on a 1024-point circle (E[z^2] = 0 exactly; the phase step,
+    6e-3 rad, is white and ~55 dB below the sample, far under anything a node estimates).
+    Costs ~60 % of drawing a float32 uniform plus a uint16 phase per sample.
     """
     n = int(np.prod(shape))
-    u = rng.random(n, np.float32)
-    k = rng.integers(0, 2**PHASE_BITS, n, dtype=np.uint16)
-    np.negative(u, out=u)
+    x = rng.bit_generator.random_raw((n + 1) // 2).view(np.uint32)[:n]
+    z = _PHASORS.take(x & _PHASE_MASK)
+    x >>= np.uint32(PHASE_BITS)
+    u = x.astype(np.float32)
+    u *= np.float32(-(2.0**-AMPLITUDE_BITS))
     np.log1p(u, out=u)
     np.negative(u, out=u)
     np.sqrt(u, out=u)
-    z = _PHASORS.take(k)
     z *= u
     z = z.reshape(shape)
     p = np.asarray(power, dtype=np.float32)

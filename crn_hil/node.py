@@ -22,6 +22,15 @@ class Node:
         return int(self.policy.select(frame, inbox))
 
     def process(self, block: IQBlock) -> NodeEstimate:
-        estimate = self.processor.process(block)
-        self.policy.update(estimate)
-        return estimate
+        return process_all([self], [block])[0]
+
+
+def process_all(nodes: Sequence[Node], blocks: Sequence[IQBlock]) -> list[NodeEstimate]:
+    """``node.process(block)`` for every pair, with the signal processing batched over the
+    nodes (bit-identical to one at a time; see ``NodeProcessor.process_many``)."""
+    if not nodes:
+        return []
+    estimates = nodes[0].processor.process_many(blocks)
+    for node, estimate in zip(nodes, estimates, strict=True):
+        node.policy.update(estimate)
+    return estimates

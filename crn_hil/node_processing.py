@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import cmath
 import math
+from collections.abc import Sequence
 from functools import lru_cache
 
 import numpy as np
@@ -137,8 +138,7 @@ class NodeProcessor:
         # Newton derivative factors: d/dtau -> 2j pi f_k, d/df -> -2j pi p
         self._pad_rows, self._pad_cols = rows, cols
         self._energy = in_gate_energy_table(self.L, self.G, self.nr).tolist()
-        self._ybuf = np.zeros((SUBARRAYS, self.P, self.nr), dtype=np.complex64)
-        self._dbuf = np.zeros((SUBARRAYS, self.nd, self.valid), dtype=np.complex64)
+        self._bufs: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         a = 2j * np.pi * self.freqs
         self._a_pows = np.stack([np.ones_like(a), a, a * a]).astype(np.complex64)  # (3, nr)
         b = -2j * np.pi * np.arange(self.P)
@@ -256,38 +256,82 @@ class NodeProcessor:
         )
         return tau, f, np.array(r0)
 
+    def _buffers(self, n: int) -> tuple[np.ndarray, np.ndarray]:
+        """Zero-padded work buffers for ``n`` blocks: fast time (n, 2, P, nr) and Doppler
+        (n, 2, nd, valid); only the gate part / the first P rows are ever written."""
+        bufs = self._bufs.get(n)
+        if bufs is None:
+            bufs = (
+                np.zeros((n, SUBARRAYS, self.P, self.nr), dtype=np.complex64),
+                np.zeros((n, SUBARRAYS, self.nd, self.valid), dtype=np.complex64),
+            )
+            self._bufs[n] = bufs
+        return bufs
+
     def process(self, block: IQBlock) -> NodeEstimate:
-        s = self.s
-        # dequantise straight into the zero-padded FFT buffer (2, P, nr); y is its gate part
-        buf = self._ybuf
+        return self.process_many([block])[0]
+
+    def process_many(self, blocks: Sequence[IQBlock]) -> list[NodeEstimate]:
+        """``process`` of every block (of any nodes: the processing depends only on the
+        scenario), with the array stages (dequantisation, cube statistics, pulse
+        compression, Doppler FFT, power map) run on all blocks in one call each.
+
+        Bit-identical to ``[process(b) for b in blocks]`` (every stage is elementwise or
+        acts along one block's own axes; tests/test_physics.py checks it), which is what
+        lets the in-process engine batch its nodes while each distributed node process
+        handles its own block."""
+        n = len(blocks)
+        if n == 0:
+            return []
+        buf, dbuf = self._buffers(n)
+        # dequantise straight into the zero-padded FFT buffer; y is its gate part
         bf = buf.view(np.float32)[..., : 2 * self.G]
-        bf[...] = block.cube.reshape(bf.shape)
-        bf *= np.float32(block.cube_scale)
-        y = buf[..., : self.G]
-        sensed = tuple(_mean_power(block.listen, block.listen_scale).tolist())
-        yf = y.view(np.float32)
+        for i, b in enumerate(blocks):
+            bf[i] = b.cube.reshape(bf.shape[1:])
+        bf *= np.array([b.cube_scale for b in blocks], dtype=np.float32)[:, None, None, None]
+        yf = buf[..., : self.G].view(np.float32)
         q = yf * yf
-        q = q[0] + q[1]  # (P, 2G): I^2 and Q^2, subarrays summed
-        pw = q[:, 0::2] + q[:, 1::2]  # (P, G)
-        energy = sorted(pw.sum(axis=1).tolist())
+        q = q[:, 0] + q[:, 1]  # (n, P, 2G): I^2 and Q^2, subarrays summed
+        pw = q[..., 0::2] + q[..., 1::2]  # (n, P, G)
+        energies = pw.sum(axis=2).tolist()
+        col_power = pw.sum(axis=1, dtype=np.float64).tolist()  # (n, G)
+
+        spec = sfft.fft(buf, axis=-1)
+        spec *= self.spec_conj  # (n, 2, P, nr)
+        dbuf[:, :, : self.P] = sfft.ifft(spec, axis=-1)[..., : self.valid]
+        dv = sfft.fft(dbuf, axis=2).view(np.float32)  # (n, 2, nd, 2 valid)
+        q = dv * dv
+        q = q[:, 0] + q[:, 1]
+        pmaps = (q[..., 0::2] + q[..., 1::2]).astype(np.float64)  # (n, nd, valid)
+        listen = np.stack([b.listen for b in blocks])
+        sensed = _mean_power(listen, np.array([b.listen_scale for b in blocks])).tolist()
+        return [
+            self._estimate(b, spec[i], pmaps[i], energies[i], col_power[i], tuple(sensed[i]))
+            for i, b in enumerate(blocks)
+        ]
+
+    def _estimate(
+        self,
+        block: IQBlock,
+        spec: np.ndarray,
+        pmap: np.ndarray,
+        energy: list[float],
+        col_power: list[float],
+        sensed: tuple[float, ...],
+    ) -> NodeEstimate:
+        """One block's detection, refinement and estimate from its arrays: compressed
+        spectrum (2, P, nr), power map (nd, valid), pulse energies (P,), column powers (G,),
+        power sensed in every channel (N,)."""
+        s = self.s
+        energy = sorted(energy)
         median = 0.5 * (energy[(self.P - 1) // 2] + energy[self.P // 2])
         collided = energy[-1] > self.coll_ratio * median
-        col_power = pw.sum(axis=0, dtype=np.float64).tolist()  # (G,)
         total = sum(col_power)
         noise_w = total / (2 * self.P * self.G)
         # A colliding node also raises the floor of the whole gate (its clutter-scattered
         # pulses): compare the interference-plus-noise in the gate with what passive
         # listening found in this channel (no radar transmits while nodes listen).
         listened = self.coll_ratio * sensed[block.channel]
-
-        spec = sfft.fft(buf, axis=-1)
-        spec *= self.spec_conj  # (2, P, nr)
-        dbuf = self._dbuf  # (2, nd, valid), rows P.. stay zero (Doppler zero padding)
-        dbuf[:, : self.P] = sfft.ifft(spec, axis=-1)[..., : self.valid]
-        dv = sfft.fft(dbuf, axis=1).view(np.float32)  # (2, nd, 2 valid)
-        q = dv * dv
-        q = q[0] + q[1]
-        pmap = (q[:, 0::2] + q[:, 1::2]).astype(np.float64)  # (nd, valid)
         peak = self._detect(pmap)
         if peak is None:
             collided = collided or noise_w > listened
@@ -368,7 +412,9 @@ class NodeProcessor:
         )
 
 
-def _mean_power(q: np.ndarray, scale: float) -> np.ndarray:
-    """Mean power over the last sample axis of an int16 (..., S, 2) block (float64)."""
+def _mean_power(q: np.ndarray, scales: np.ndarray) -> np.ndarray:
+    """Mean power per channel of int16 listening blocks (n, N, S, 2) with scales (n,) in
+    V/count: (n, N) float64."""
     f = q.astype(np.float32)
-    return np.einsum("...si,...si->...", f, f, dtype=np.float64) * (float(scale) ** 2 / q.shape[-2])
+    power = np.einsum("nksi,nksi->nk", f, f, dtype=np.float64)
+    return power * (np.asarray(scales, dtype=np.float64) ** 2 / q.shape[-2])[:, None]

@@ -151,17 +151,18 @@ class Tracker:
             # measurement predicted at x_pred, linear about x
             return h, hx / sigma + h @ (x_pred - x)
 
+        # Gauss-Newton until a step is below the tolerance; filterpy then applies the
+        # update linearised at the last point, which moves x_pred to exactly that step's
+        # result (the relinearisation a final pass would add is below the tolerance).
         x_i = x_pred
         for _ in range(IEKF_ITERATIONS):
             h_i, pred_i = linearise(x_i)
             s_i = h_i @ p_pred @ h_i.T + eye
             x_next = x_pred + p_pred @ h_i.T @ np.linalg.solve(s_i, z_all - pred_i)
-            converged = np.max(np.abs(x_next - x_i)) < IEKF_TOLERANCE
-            x_i = x_next
-            if converged:
+            if np.max(np.abs(x_next - x_i)) < IEKF_TOLERANCE:
                 break
-        h_fin, pred_fin = linearise(x_i)
-        self.kf.update(z_all, lambda _x: h_fin, lambda _x: pred_fin, R=eye)
+            x_i = x_next
+        self.kf.update(z_all, lambda _x: h_i, lambda _x: pred_i, R=eye)
         return int(np.count_nonzero(keep))
 
     @property

@@ -121,3 +121,31 @@ def test_collision_flagged_and_true_sinr_drops(quick):
         assert np.all(drop_db > 10.0), drop_db
         clean = emu.step(k, [0, 1, 2], gates)
         assert not any(procs[m].process(clean.blocks[m]).collided for m in range(3))
+
+
+def test_batched_processing_is_bit_identical_to_one_block_at_a_time(quick):
+    """The in-process engine runs all nodes' DSP in one batched call, a distributed node
+    one block at a time: both must give identical estimates, whatever the batch holds
+    (detections, collisions, a gate away from the target with nothing in it)."""
+    s = quick
+    seed = 9
+    geo = make_geometry(s, seed)
+    emu = Emulator(s, seed, geo, SynthesizedInterference(s, seed, geo))
+    cc = Coordinator.__new__(Coordinator)
+    cc.s = s
+    proc = NodeProcessor(s, 0)
+    blocks = []
+    for k in range(6):
+        gates = list(cc.gates_from_ranges(geo.ranges_m((k + 0.5) * s.frame_s)))
+        blocks += emu.step(k, [0, 0, 1], gates).blocks  # nodes 0 and 1 collide
+        gates[2] = 0 if gates[2] > s.pri_samples // 2 else s.pri_samples - s.radar.gate_samples
+        blocks += emu.step(k, [1, 2, 0], gates).blocks  # node 2's gate misses the target
+    one_by_one = [proc.process(b) for b in blocks]
+    assert any(e.collided for e in one_by_one)
+    assert any(not e.detected for e in one_by_one)
+    assert any(e.detected and not e.collided for e in one_by_one)
+    for size in (2, 3, len(blocks)):
+        batched = []
+        for i in range(0, len(blocks), size):
+            batched += proc.process_many(blocks[i : i + size])
+        assert batched == one_by_one
