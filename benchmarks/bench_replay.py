@@ -11,7 +11,8 @@
    the ratio to the recording run's speed.
 3. For each of ``--rss-frames``: records that many frames (``--no-views``, same scenario),
    then replays it in a fresh interpreter and prints that process's peak RSS
-   (``ru_maxrss``), beside a fresh interpreter that only imports crn-hil.
+   (``ru_maxrss``) and its tape reader child's, beside a fresh interpreter that only
+   imports crn-hil.
 
 Wall-clock numbers depend on the machine and on what else runs on it.
 """
@@ -19,6 +20,7 @@ Wall-clock numbers depend on the machine and on what else runs on it.
 from __future__ import annotations
 
 import argparse
+import resource
 import subprocess
 import sys
 import tempfile
@@ -48,7 +50,8 @@ elif mode == "simulate":  # the same run without any file: what the result lists
     r = run_trial(log.scenario, policy, log.info.seed)
     n = len(r.per_frame["regret"])
 wall = time.perf_counter() - t0
-print(n, wall, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)
+kids = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
+print(n, wall, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss, kids)
 """
 
 
@@ -63,14 +66,20 @@ def record(scenario, policy: str, seed: int, path: Path, views: bool) -> float:
     return time.perf_counter() - t0
 
 
-def rss_child(mode: str, path: str, policy: str) -> tuple[int, float, int]:
+def _children_cpu() -> float:
+    """CPU seconds of this process's finished children (the tape reader processes)."""
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime
+
+
+def rss_child(mode: str, path: str, policy: str) -> tuple[int, float, int, int]:
     out = subprocess.run(
         [sys.executable, "-c", _RSS_CHILD, mode, path, policy],
         check=True,
         capture_output=True,
         text=True,
     ).stdout.split()
-    return int(out[0]), float(out[1]), int(out[2])
+    return int(out[0]), float(out[1]), int(out[2]), int(out[3])
 
 
 def main() -> None:
@@ -113,45 +122,41 @@ def main() -> None:
                 f"recording run : {rec_wall:7.2f} s  {k / rec_wall:8.1f} frames/s  "
                 f"{real / rec_wall:6.1f}x real time  ({size:.1f} MB)"
             )
-        walls, cpus, mains = [], [], []
+        walls, cpus, pumps = [], [], []
         for _ in range(args.repeat):
-            t0, c0, m0 = time.perf_counter(), time.process_time(), time.thread_time()
+            t0, c0, k0 = time.perf_counter(), time.process_time(), _children_cpu()
             [res] = replay_recording(path, args.policy)
             walls.append(time.perf_counter() - t0)
             cpus.append(time.process_time() - c0)
-            mains.append(time.thread_time() - m0)
+            pumps.append(_children_cpu() - k0)
         wall = min(walls)
         n = len(res.per_frame["regret"])
         print(
             f"replay        : {wall:7.2f} s  {n / wall:8.1f} frames/s  "
             f"{n * scenario.frame_s / wall:6.1f}x real time (target >= 20x); best of "
             f"{args.repeat}: {', '.join(f'{w:.2f}' for w in walls)} s wall, "
-            f"{min(cpus):.2f} s CPU"
-        )
-        main = min(mains)
-        print(
-            f"replay, main-thread CPU only : {main:7.2f} s  ({n * scenario.frame_s / main:.1f}x "
-            "real time: the wall time on an otherwise idle 2-core machine, where the tape "
-            "reader thread runs on the other core)"
+            f"{min(cpus):.2f} s CPU in the replaying process + {min(pumps):.2f} s in its tape "
+            "reader process (python -m crn_hil.io.mcap_scan, on the other core)"
         )
         if rec_wall is not None:
             print(f"replay speed / recording speed : {rec_wall / wall:.2f}x")
 
         if args.no_rss:
             return
-        _, _, base = rss_child("-", "-", args.policy)
+        _, _, base, _ = rss_child("-", "-", args.policy)
         print(f"peak RSS, interpreter + crn-hil imports only : {base / 1024:7.1f} MiB")
         for frames in [int(x) for x in args.rss_frames.split(",")]:
             p = d / f"rss-{frames}.mcap"
             sc = scenario.with_frames(frames)
             t_rec = record(sc, args.policy, args.seed, p, views=False)
             size = p.stat().st_size / 1e6
-            got, t_rep, rss = rss_child("replay", str(p), args.policy)
-            _, _, rss_sim = rss_child("simulate", str(p), args.policy)
+            got, t_rep, rss, rss_pump = rss_child("replay", str(p), args.policy)
+            _, _, rss_sim, _ = rss_child("simulate", str(p), args.policy)
             print(
                 f"peak RSS, replay of {got:5d} frames ({size:7.1f} MB file, recorded in "
                 f"{t_rec:5.1f} s, replayed in {t_rep:5.1f} s = {got / t_rep:6.1f} frames/s) : "
-                f"{rss / 1024:7.1f} MiB  (same run simulated, no file: {rss_sim / 1024:.1f} MiB)"
+                f"{rss / 1024:7.1f} MiB + tape reader process {rss_pump / 1024:.1f} MiB  "
+                f"(same run simulated, no file: {rss_sim / 1024:.1f} MiB)"
             )
             p.unlink()
 

@@ -197,6 +197,29 @@ def test_tape_is_streamed_two_frames_at_most(recordings):
         tape.close()
 
 
+def test_tape_reader_process_is_stopped_and_its_death_is_a_clear_error(recordings):
+    """The tape is read and decompressed in a child process: closing the tape stops it, and
+    a reader that dies mid-run is an error naming the file, not a hang or a short tape."""
+    log = open_run_log(recordings["random"])
+    tape = RecordedTape(log, log.scenario, FRAMES)
+    try:
+        assert tape.frame(0).frame == 0
+        proc = tape._stream._proc
+        assert proc.poll() is None
+        proc.kill()
+        proc.wait()
+        with pytest.raises(RecordingError, match="tape reader process stopped"):
+            for k in range(1, FRAMES):
+                tape.frame(k)
+    finally:
+        tape.close()
+    tape = RecordedTape(log, log.scenario, FRAMES)
+    tape.frame(3)
+    proc = tape._stream._proc
+    tape.close()  # a prefix: the reader is stopped, not left running
+    assert proc.poll() is not None
+
+
 # -- bad input ------------------------------------------------------------------------------
 def test_not_a_recording(tmp_path):
     text = tmp_path / "notes.mcap"

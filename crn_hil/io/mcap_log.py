@@ -42,6 +42,7 @@ from crn_hil.errors import RecordingError
 from crn_hil.geometry import Geometry
 from crn_hil.io import codec, topics, views
 from crn_hil.io.codec import FrameMetrics, RunInfo
+from crn_hil.io.mcap_scan import MCAP_MAGIC
 from crn_hil.scenario import Scenario, scenario_from_dict
 
 LIBRARY = f"crn-hil/{__version__}"
@@ -51,7 +52,6 @@ _COMPRESSION = {
     "lz4": CompressionType.LZ4,
     "none": CompressionType.NONE,
 }
-MCAP_MAGIC = b"\x89MCAP0\r\n"
 
 
 def utc_now() -> str:

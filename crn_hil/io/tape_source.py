@@ -12,16 +12,15 @@ MCAP summary of a complete file, or by a streaming scan of a truncated one).
 
 from __future__ import annotations
 
-import queue
-import struct
-import threading
-import zlib
+import fcntl
+import subprocess
+import sys
+import weakref
 from collections.abc import Iterator
-from contextlib import closing
+from contextlib import closing, suppress
 from dataclasses import dataclass
 from pathlib import Path
 
-import zstandard
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
 
@@ -29,15 +28,11 @@ from crn_hil.errors import RecordingError
 from crn_hil.geometry import Geometry
 from crn_hil.interference import TapeFrame
 from crn_hil.io import codec, topics
-from crn_hil.io.mcap_log import MCAP_MAGIC, RunLog
+from crn_hil.io.mcap_log import RunLog
+from crn_hil.io.mcap_scan import PUMP_END, PUMP_ERROR, PUMP_HEAD, topic_payloads
 from crn_hil.scenario import Scenario
 
 _TAPE_SCHEMA = "crn_hil.TapeFrame"
-# MCAP opcodes (https://mcap.dev/spec)
-_OP_FOOTER, _OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE, _OP_CHUNK = 0x02, 0x03, 0x04, 0x05, 0x06
-_U16, _U32, _U64 = struct.Struct("<H"), struct.Struct("<I"), struct.Struct("<Q")
-_RECORD = struct.Struct("<BQ")
-_CHUNK_HEAD = struct.Struct("<QQQI")  # start time, end time, uncompressed size, crc
 
 
 @dataclass(frozen=True)
@@ -103,154 +98,87 @@ def recorded_views(log: RunLog) -> bool:
     return False
 
 
-def _string(buf, pos: int) -> tuple[str, int]:
-    (n,) = _U32.unpack_from(buf, pos)
-    pos += 4
-    return bytes(buf[pos : pos + n]).decode(), pos + n
-
-
-def topic_payloads(path: str | Path, topic: str) -> Iterator[tuple[str, bytes]]:
-    """(schema name, payload) of every message on ``topic``, in file order, streamed.
-
-    A lean MCAP reader for replay: it decompresses each chunk once (checking its CRC) and
-    parses only the record headers, copying out just the wanted messages; everything else
-    (message indexes, other topics) is skipped. On a truncated file it stops after the last
-    complete chunk, like ``RunLog.messages``."""
-    schemas: dict[int, str] = {}
-    channels: dict[int, str] = {}  # id -> schema name, wanted topic only
-    dctx = zstandard.ZstdDecompressor()
-    with open(path, "rb") as f:
-        if f.read(len(MCAP_MAGIC)) != MCAP_MAGIC:
-            raise RecordingError(f"{path} is not an MCAP file (bad magic bytes)")
-
-        def records(buf) -> Iterator[tuple[str, bytes]]:
-            pos, end = 0, len(buf)
-            while pos + 9 <= end:
-                op, length = _RECORD.unpack_from(buf, pos)
-                pos += 9
-                body, pos = pos, pos + length
-                if pos > end:
-                    return
-                if op == _OP_MESSAGE:
-                    (cid,) = _U16.unpack_from(buf, body)
-                    schema = channels.get(cid)
-                    if schema is not None:
-                        yield schema, bytes(buf[body + 22 : pos])
-                elif op == _OP_CHANNEL:
-                    (cid,) = _U16.unpack_from(buf, body)
-                    (sid,) = _U16.unpack_from(buf, body + 2)
-                    name, _ = _string(buf, body + 4)
-                    if name == topic:
-                        channels[cid] = schemas.get(sid, "")
-                elif op == _OP_SCHEMA:
-                    (sid,) = _U16.unpack_from(buf, body)
-                    schemas[sid] = _string(buf, body + 2)[0]
-
-        while True:
-            head = f.read(9)
-            if len(head) < 9:
-                return
-            op, length = _RECORD.unpack(head)
-            if op == _OP_FOOTER:
-                return
-            if op not in (_OP_CHUNK, _OP_SCHEMA, _OP_CHANNEL):
-                f.seek(length, 1)
-                continue
-            body = f.read(length)
-            if len(body) < length:
-                return  # cut inside this record: what came before is all there is
-            if op != _OP_CHUNK:
-                yield from records(head + body)
-                continue
-            _, _, size, crc = _CHUNK_HEAD.unpack_from(body, 0)
-            compression, pos = _string(body, _CHUNK_HEAD.size)
-            (n,) = _U64.unpack_from(body, pos)
-            data = memoryview(body)[pos + 8 : pos + 8 + n]
-            try:
-                if compression == "zstd":
-                    raw = dctx.decompress(data, max_output_size=size)
-                elif compression == "":
-                    raw = bytes(data)
-                else:
-                    import lz4.frame
-
-                    raw = lz4.frame.decompress(data)
-            except zstandard.ZstdError:
-                return  # a damaged chunk ends the readable part
-            if len(raw) != size or (crc and zlib.crc32(raw) != crc):
-                return
-            yield from records(memoryview(raw))
+def _decode(schema: str, data: bytes) -> tuple[str, TapeFrame | None, Exception | None]:
+    """(schema, tape or None, decode error or None) of one tape message; the tape's
+    dequantised cubes and interference powers are computed here already (cached on it)."""
+    if schema != _TAPE_SCHEMA:
+        return schema, None, None
+    try:
+        tape = codec.decode(_TAPE_SCHEMA, data)
+        _ = tape.cubes, tape.interference_power_w
+    except Exception as exc:  # handed to the consumer, which raises it
+        return schema, None, exc
+    return schema, tape, None
 
 
 def _decoded(path: Path) -> Iterator[tuple[str, TapeFrame | None, Exception | None]]:
-    """(schema, tape or None, decode error or None) per tape message; the tape's dequantised
-    cubes and interference powers are computed here already (they are cached on the frame)."""
     for schema, data in topic_payloads(path, topics.TAPE):
-        if schema != _TAPE_SCHEMA:
-            yield schema, None, None
-            continue
-        try:
-            tape = codec.decode(_TAPE_SCHEMA, data)
-            _ = tape.cubes, tape.interference_power_w
-        except Exception as exc:  # handed to the consumer, which raises it
-            yield schema, None, exc
-            continue
-        yield schema, tape, None
+        yield _decode(schema, data)
 
 
-_END = object()
+_PIPE_BYTES = 1 << 20  # the pump runs up to ~7 tape frames ahead (Linux caps pipes at 1 MiB)
 
 
-class _Prefetch:
-    """Runs ``_decoded`` in a background thread, ``depth`` frames ahead (bounded queue):
-    decompression, decoding and dequantisation overlap the emulator's and nodes' work.
-    The order of frames is the file's, so results do not depend on thread timing."""
+class _PumpReader:
+    """The tape stream read from a ``python -m crn_hil.io.mcap_scan`` child process: the
+    file's reading, CRC checks and decompression run on the other core, outside this
+    process's GIL; only decoding (~0.1 ms a frame) is left here. The order of frames is
+    the file's, so results do not depend on timing. ``close()`` stops the child."""
 
-    def __init__(self, path: Path, depth: int = 2):
-        self._q: queue.Queue = queue.Queue(maxsize=depth)
-        self._stop = threading.Event()
-        self._thread = threading.Thread(
-            target=self._run, args=(path,), name="crn-hil-tape-reader", daemon=True
+    def __init__(self, path: Path):
+        self.path = path
+        self._proc = subprocess.Popen(
+            [sys.executable, "-m", "crn_hil.io.mcap_scan", str(path), topics.TAPE],
+            stdin=subprocess.DEVNULL,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
         )
-        self._thread.start()
+        self._out = self._proc.stdout
+        with suppress(OSError, AttributeError):  # a larger pipe where the OS allows it
+            fcntl.fcntl(self._out.fileno(), fcntl.F_SETPIPE_SZ, _PIPE_BYTES)
+        self._finalizer = weakref.finalize(self, _stop, self._proc)
+        self._done = False
 
-    def _put(self, item) -> bool:
-        while not self._stop.is_set():
-            try:
-                self._q.put(item, timeout=0.1)
-                return True
-            except queue.Full:
-                continue
-        return False
-
-    def _run(self, path: Path) -> None:
-        try:
-            with closing(_decoded(path)) as items:
-                for item in items:
-                    if not self._put(item):
-                        return
-        except Exception as exc:  # e.g. the file vanished: the consumer raises it
-            self._put(("", None, exc))
-        self._put(_END)
+    def _read(self, n: int) -> bytes:
+        data = self._out.read(n)
+        if len(data) < n:
+            err = self._proc.stderr.read().decode(errors="replace").strip()
+            self.close()
+            raise RecordingError(
+                f"{self.path}: the tape reader process stopped unexpectedly"
+                + (f": {err.splitlines()[-1]}" if err else "")
+            )
+        return data
 
     def __iter__(self):
         return self
 
-    def __next__(self):
-        item = self._q.get()
-        if item is _END:
-            self._q.put(_END)  # stays at the end
+    def __next__(self) -> tuple[str, TapeFrame | None, Exception | None]:
+        if self._done:
             raise StopIteration
-        return item
+        kind, n_schema, n_payload = PUMP_HEAD.unpack(self._read(PUMP_HEAD.size))
+        schema = self._read(n_schema).decode() if n_schema else ""
+        payload = self._read(n_payload) if n_payload else b""
+        if kind == PUMP_END:
+            self._done = True
+            raise StopIteration
+        if kind == PUMP_ERROR:
+            self._done = True
+            return "", None, RecordingError(payload.decode(errors="replace"))
+        return _decode(schema, payload)
 
     def close(self) -> None:
-        self._stop.set()
-        while self._thread.is_alive():
-            try:
-                self._q.get(timeout=0.05)
-            except queue.Empty:
-                pass
-        self._thread.join()
+        self._done = True
+        self._finalizer()
+
+
+def _stop(proc: subprocess.Popen) -> None:
+    if proc.poll() is None:
+        proc.kill()
+    proc.wait()
+    for stream in (proc.stdout, proc.stderr):
+        if stream is not None:
+            stream.close()
 
 
 class RecordedTape:
@@ -258,7 +186,8 @@ class RecordedTape:
 
     Frames are read in file order; asking for a frame before the two most recent ones
     restarts the stream from the beginning of the file (correct, only slower).
-    ``prefetch``: read and decode in a background thread, a bounded two frames ahead.
+    ``prefetch``: read and decompress in a child process (``_PumpReader``), a pipe's worth
+    of frames ahead; without it everything runs in this thread.
     Call ``close()`` when done (it stops the reader thread)."""
 
     def __init__(self, log: RunLog, scenario: Scenario, frames: int, prefetch: bool = True):
@@ -292,7 +221,7 @@ class RecordedTape:
     def _read_next(self) -> TapeFrame:
         if self._stream is None:
             path = self.log.path
-            self._stream = _Prefetch(path) if self.prefetch else _decoded(path)
+            self._stream = _PumpReader(path) if self.prefetch else _decoded(path)
             self._next = 0
         msg = next(self._stream, None)
         if msg is None:
