@@ -32,49 +32,30 @@ def cv_matrices(dt: float, q: float) -> tuple[np.ndarray, np.ndarray]:
     return f, qm
 
 
-def measurement(x: np.ndarray, node_m: np.ndarray, boresight: float) -> np.ndarray:
-    """h(x) = [range, radial velocity, sin(angle from boresight)] seen from ``node_m``."""
-    x0, x1, x2, x3 = (float(v) for v in x)
-    dx, dy = x0 - float(node_m[0]), x1 - float(node_m[1])
-    r = max(math.hypot(dx, dy), 1e-3)
-    rdot = (dx * x2 + dy * x3) / r
-    return np.array([r, rdot, math.sin(math.atan2(dy, dx) - boresight)])
-
-
-def measurement_jacobian(x: np.ndarray, node_m: np.ndarray, boresight: float) -> np.ndarray:
-    x0, x1, x2, x3 = (float(v) for v in x)
-    dx, dy = x0 - float(node_m[0]), x1 - float(node_m[1])
-    r2 = max(dx * dx + dy * dy, 1e-6)
-    r = math.sqrt(r2)
-    rdot = (dx * x2 + dy * x3) / r
-    c = math.cos(math.atan2(dy, dx) - boresight)
-    return np.array(
-        [
-            [dx / r, dy / r, 0.0, 0.0],
-            [x2 / r - rdot * dx / r2, x3 / r - rdot * dy / r2, dx / r, dy / r],
-            [-c * dy / r2, c * dx / r2, 0.0, 0.0],
-        ]
-    )
-
-
 def stacked_measurement(
     x: np.ndarray, nodes_m: np.ndarray, boresight: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
-    """h(x) stacked over nodes (3k,) and its Jacobian (3k, 4): vectorised ``measurement``."""
-    dx, dy = x[0] - nodes_m[:, 0], x[1] - nodes_m[:, 1]
-    r2 = np.maximum(dx * dx + dy * dy, 1e-6)
-    r = np.sqrt(r2)
-    rdot = (dx * x[2] + dy * x[3]) / r
-    rel = np.arctan2(dy, dx) - boresight
-    c = np.cos(rel)
-    hx = np.stack([r, rdot, np.sin(rel)], axis=1).ravel()
-    jac = np.zeros((len(r), 3, 4))
-    jac[:, 0, 0], jac[:, 0, 1] = dx / r, dy / r
-    jac[:, 1, 0] = x[2] / r - rdot * dx / r2
-    jac[:, 1, 1] = x[3] / r - rdot * dy / r2
-    jac[:, 1, 2], jac[:, 1, 3] = dx / r, dy / r
-    jac[:, 2, 0], jac[:, 2, 1] = -c * dy / r2, c * dx / r2
-    return hx, jac.reshape(-1, 4)
+    """h(x) = [range, radial velocity, sin(angle from boresight)] seen from each node,
+    stacked (3k,), and its Jacobian (3k, 4). Scalar math: k is at most a handful of nodes,
+    where numpy's per-call overhead would cost more than the arithmetic."""
+    x0, x1, x2, x3 = x.tolist()
+    hx: list[float] = []
+    jac: list[tuple[float, float, float, float]] = []
+    for (nx, ny), bore in zip(nodes_m.tolist(), boresight.tolist(), strict=True):
+        dx, dy = x0 - nx, x1 - ny
+        r2 = max(dx * dx + dy * dy, 1e-6)
+        r = math.sqrt(r2)
+        ux, uy = dx / r, dy / r
+        rdot = ux * x2 + uy * x3
+        rel = math.atan2(dy, dx) - bore
+        c = math.cos(rel)
+        hx += (r, rdot, math.sin(rel))
+        jac += (
+            (ux, uy, 0.0, 0.0),
+            (x2 / r - rdot * dx / r2, x3 / r - rdot * dy / r2, ux, uy),
+            (-c * dy / r2, c * dx / r2, 0.0, 0.0),
+        )
+    return np.array(hx), np.array(jac)
 
 
 class Tracker:
