@@ -7,24 +7,39 @@ processing lives in node_processing.py; this is an independent, simpler view of 
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 import numpy as np
+import scipy.fft as sfft
 
 from crn_hil.iq import dequantize
 from crn_hil.messages import IQBlock
 from crn_hil.waveform import pulse_spectrum
 
 
+@lru_cache(maxsize=8)
+def _constants(pulses: int, gate: int, pulse_samples: int) -> tuple[int, np.ndarray, np.ndarray]:
+    """FFT length, matched-filter spectrum (conjugate pulse spectrum) and Hann window."""
+    nr = int(2 ** np.ceil(np.log2(gate + pulse_samples)))
+    window = np.hanning(pulses).astype(np.float32)[:, None]
+    window.setflags(write=False)
+    return nr, np.conj(pulse_spectrum(pulse_samples, nr)), window
+
+
 def range_doppler_db(block: IQBlock, pulse_samples: int) -> np.ndarray:
-    """(Doppler bins, range bins) power in dB; Doppler zero in the middle row."""
+    """(Doppler bins, range bins) power in dB, float32; Doppler zero in the middle row."""
     y = dequantize(block.cube, block.cube_scale)  # (2, P, G)
     _, p, g = y.shape
-    nr = int(2 ** np.ceil(np.log2(g + pulse_samples)))
-    spec = np.fft.fft(y, nr, axis=-1) * np.conj(pulse_spectrum(pulse_samples, nr))
-    comp = np.fft.ifft(spec, axis=-1)[..., :g]
-    win = np.hanning(p).astype(np.float32)[None, :, None]
-    dmap = np.fft.fftshift(np.fft.fft(comp * win, axis=1), axes=1)
-    power = np.sum(np.abs(dmap) ** 2, axis=0)
-    return 10 * np.log10(power + 1e-30)
+    nr, matched, window = _constants(p, g, pulse_samples)
+    spec = sfft.fft(y, nr, axis=-1)
+    spec *= matched
+    comp = sfft.ifft(spec, axis=-1, overwrite_x=True)[..., :g]
+    comp *= window
+    v = sfft.fft(comp, axis=1, overwrite_x=True).view(np.float32)  # (2, P, 2G)
+    q = v * v
+    power = (q[0] + q[1]).reshape(p, g, 2).sum(axis=-1)  # |.|^2 summed over subarrays
+    power += np.float32(1e-30)
+    return 10 * np.log10(np.fft.fftshift(power, axes=0))
 
 
 def normalise_db(db: np.ndarray, dynamic_range_db: float = 40.0) -> np.ndarray:
