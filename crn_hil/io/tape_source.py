@@ -188,7 +188,7 @@ class RecordedTape:
     restarts the stream from the beginning of the file (correct, only slower).
     ``prefetch``: read and decompress in a child process (``_PumpReader``), a pipe's worth
     of frames ahead; without it everything runs in this thread.
-    Call ``close()`` when done (it stops the reader thread)."""
+    Call ``close()`` when done (it stops the reader process)."""
 
     def __init__(self, log: RunLog, scenario: Scenario, frames: int, prefetch: bool = True):
         self.log = log
