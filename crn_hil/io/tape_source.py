@@ -13,6 +13,7 @@ MCAP summary of a complete file, or by a streaming scan of a truncated one).
 from __future__ import annotations
 
 import fcntl
+import os
 import subprocess
 import sys
 import weakref
@@ -24,6 +25,7 @@ from pathlib import Path
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
 
+import crn_hil
 from crn_hil.errors import RecordingError
 from crn_hil.geometry import Geometry
 from crn_hil.interference import TapeFrame
@@ -127,11 +129,16 @@ class _PumpReader:
 
     def __init__(self, path: Path):
         self.path = path
+        # the child imports this very copy of crn_hil, installed or not
+        root = str(Path(crn_hil.__file__).resolve().parents[1])
+        env = dict(os.environ)
+        env["PYTHONPATH"] = os.pathsep.join(filter(None, [root, env.get("PYTHONPATH")]))
         self._proc = subprocess.Popen(
             [sys.executable, "-m", "crn_hil.io.mcap_scan", str(path), topics.TAPE],
             stdin=subprocess.DEVNULL,
             stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,
+            env=env,
         )
         self._out = self._proc.stdout
         with suppress(OSError, AttributeError):  # a larger pipe where the OS allows it
