@@ -6,6 +6,7 @@ none of the processes it started is left running.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 import subprocess
@@ -21,6 +22,10 @@ from crn_hil.engine import run_trial
 from crn_hil.errors import TransportError
 from crn_hil.geometry import make_geometry
 from crn_hil.io import bus_actors, topics
+from crn_hil.io.bus_coordinator import run_coordinator
+from crn_hil.io.bus_emulator import run_emulator
+from crn_hil.io.bus_node import run_node
+from crn_hil.io.bus_recorder import run_recorder
 from crn_hil.io.log_diff import first_difference
 from crn_hil.io.mcap_log import FrameLogger, RunLogWriter, make_run_info, open_run_log, recover
 from crn_hil.io.process_group import bus_report, record_distributed
@@ -109,10 +114,10 @@ def test_actor_loops_over_inproc_transport_match_run_trial(tmp_path):
 
     with RunLogWriter(tmp_path / "b.mcap") as w:
         w.start(info)
-        threads = [start(bus_actors.run_recorder, hub.transport("recorder"), w, ctx)]
-        threads.append(start(bus_actors.run_emulator, hub.transport("emulator"), ctx))
-        threads += [start(bus_actors.run_node, hub.transport(f"n{m}"), ctx, m) for m in range(3)]
-        threads.append(start(bus_actors.run_coordinator, hub.transport("cc"), ctx))
+        threads = [start(run_recorder, hub.transport("recorder"), w, ctx)]
+        threads.append(start(run_emulator, hub.transport("emulator"), ctx))
+        threads += [start(run_node, hub.transport(f"n{m}"), ctx, m) for m in range(3)]
+        threads.append(start(run_coordinator, hub.transport("cc"), ctx))
         for th in threads:
             th.join(120)
     assert not errors
@@ -123,12 +128,21 @@ def test_zenoh_config_is_loopback_and_quiet():
     import json
 
     ep = f"tcp/127.0.0.1:{free_port()}"
-    for mode in ("router", "client"):
-        c = session_config(mode, ep)
+    peer_ep = "tcp/127.0.0.1:0"
+    configs = {
+        "router": session_config("router", ep),
+        "client": session_config("client", ep),
+        "peer": session_config("peer", ep, peer_listen=peer_ep),
+    }
+    for c in configs.values():
         assert json.loads(c.get_json("scouting/multicast/enabled")) is False
-        assert json.loads(c.get_json("scouting/gossip/enabled")) is False
-    assert json.loads(session_config("router", ep).get_json("listen/endpoints")) == [ep]
-    assert json.loads(session_config("client", ep).get_json("listen/endpoints")) == []
+    # gossip travels only over existing links: on for the hub and its peers, off for clients
+    gossip = {m: json.loads(c.get_json("scouting/gossip/enabled")) for m, c in configs.items()}
+    assert gossip == {"router": True, "client": False, "peer": True}
+    listen = {m: json.loads(c.get_json("listen/endpoints")) for m, c in configs.items()}
+    assert listen == {"router": [ep], "client": [], "peer": [peer_ep]}
+    with pytest.raises(TransportError, match="listen endpoint"):
+        session_config("peer", ep)
 
 
 # -- over Zenoh, separate processes -----------------------------------------------------------
@@ -158,6 +172,49 @@ def test_distributed_record_is_the_inprocess_record(tmp_path, policy):
     _assert_gone(res.pids.values())
     if policy == "random":  # process isolation, checked once
         _check_isolation(res.pids, rep["senders"])
+
+
+def _tcp_sockets(pids) -> list[tuple[str, str, str]]:
+    """(local address, remote address, state) of every TCP socket the processes hold, hex
+    as in /proc/net/tcp{,6} (127.0.0.1:port is ``0100007F:XXXX``; state 0A = listening)."""
+    inodes = set()
+    for pid in pids:
+        with contextlib.suppress(OSError):
+            for fd in Path(f"/proc/{pid}/fd").iterdir():
+                with contextlib.suppress(OSError):
+                    link = os.readlink(fd)
+                    if link.startswith("socket:["):
+                        inodes.add(link[8:-1])
+    out = []
+    for table in ("/proc/net/tcp", "/proc/net/tcp6"):
+        for line in Path(table).read_text().splitlines()[1:]:
+            f = line.split()
+            if f[9] in inodes:
+                out.append((f[1], f[2], f[3]))
+    return out
+
+
+@pytest.mark.zenoh
+def test_every_socket_of_a_run_is_on_loopback(tmp_path):
+    """Mid-run, every listening socket of the group (the hub in this process, each peer's
+    own endpoint) is bound to 127.0.0.1, and every link joins two loopback addresses."""
+    seen: dict[str, list] = {}
+
+    def started(pids):
+        seen["pids"] = [os.getpid(), *pids.values()]
+
+    def progress(n):
+        if "sockets" not in seen:
+            seen["sockets"] = _tcp_sockets(seen["pids"])
+
+    record_distributed(_info("random"), tmp_path / "l.mcap", on_started=started, progress=progress)
+    socks = seen["sockets"]
+    listening = [s for s in socks if s[2] == "0A"]
+    assert len(listening) >= 1 + 3 + 3  # the hub and 6 peers (3 nodes) listen
+    for local, remote, state in socks:
+        assert local.startswith("0100007F:"), (local, remote, state)
+        if state != "0A":
+            assert remote.startswith("0100007F:"), (local, remote, state)
 
 
 @pytest.mark.zenoh

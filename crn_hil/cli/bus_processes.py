@@ -1,7 +1,9 @@
 """``crn-hil node | coordinator | emulator | recorder | hub``: one process of a distributed run.
 
-Each command only parses options and calls a loop in ``crn_hil.io.bus_actors`` over a
-Zenoh session (``--connect`` a hub as a client, or ``--listen`` to be the hub/router).
+Each command only parses options and calls a role's loop (``crn_hil.io.bus_node``,
+``bus_emulator``, ``bus_coordinator``, ``bus_recorder``) over a Zenoh session
+(``--connect`` a hub as a client, or as a peer with ``--peer-listen``; or ``--listen`` to
+be the hub/router).
 ``crn-hil record`` starts them all on loopback; started by hand they can run on several
 machines around one hub (docs/distributed.md).
 """
@@ -24,6 +26,10 @@ from crn_hil.cli.options import (
 )
 from crn_hil.errors import CrnHilError, RecordingError, TransportError
 from crn_hil.io import bus_actors, codec
+from crn_hil.io.bus_coordinator import run_coordinator
+from crn_hil.io.bus_emulator import run_emulator
+from crn_hil.io.bus_node import run_node
+from crn_hil.io.bus_recorder import run_recorder
 from crn_hil.io.mcap_log import DEFAULT_CHUNK_SIZE, RunLogWriter, make_run_info
 from crn_hil.io.zenoh_bus import DEFAULT_CONNECT_TIMEOUT_S, ZenohTransport
 
@@ -43,6 +49,14 @@ def _stop_check(exit_with_parent: bool):
 
 
 def _bus_options(f):
+    f = click.option(
+        "--peer-listen",
+        default=None,
+        metavar="ENDPOINT",
+        help="With --connect: be a Zenoh peer listening on ENDPOINT (e.g. tcp/127.0.0.1:0) "
+        "and link directly with the run's other peers, instead of a client whose traffic "
+        "all goes through the hub. Every peer must be able to reach ENDPOINT.",
+    )(f)
     f = click.option(
         "--exit-with-parent", is_flag=True, hidden=True, help="Stop when the parent process dies."
     )(f)
@@ -105,10 +119,18 @@ def _timeouts(f):
     )(f)
 
 
-def _transport(role: str, connect, listen, connect_timeout) -> ZenohTransport:
+def _transport(role: str, connect, listen, connect_timeout, peer_listen) -> ZenohTransport:
     if connect is None and listen is None:
         raise TransportError("give --connect ENDPOINT (the hub) or --listen ENDPOINT (be the hub)")
-    return ZenohTransport(role, connect=connect, listen=listen, connect_timeout_s=connect_timeout)
+    if peer_listen is not None and connect is None:
+        raise TransportError("--peer-listen goes with --connect ENDPOINT (the hub)")
+    return ZenohTransport(
+        role,
+        connect=connect,
+        listen=listen,
+        connect_timeout_s=connect_timeout,
+        peer_listen=peer_listen,
+    )
 
 
 def _context(t, run_id, timeout_s, stop, replay=None) -> bus_actors.RunContext:
@@ -121,13 +143,13 @@ def _context(t, run_id, timeout_s, stop, replay=None) -> bus_actors.RunContext:
 @_run_option
 @_replay_option
 @_bus_options
-def node(node_id, run_id, replay, connect, listen, connect_timeout, exit_with_parent):
+def node(node_id, run_id, replay, connect, listen, connect_timeout, peer_listen, exit_with_parent):
     """One radar node: channel selection (its policy half) and DSP of its IQ."""
     _sigterm_as_interrupt()
     stop = _stop_check(exit_with_parent)
-    with _transport(f"node/{node_id}", connect, listen, connect_timeout) as t:
+    with _transport(f"node/{node_id}", connect, listen, connect_timeout, peer_listen) as t:
         ctx = _context(t, run_id, 60.0, stop, replay)
-        bus_actors.run_node(t, ctx, node_id, stop)
+        run_node(t, ctx, node_id, stop)
 
 
 @click.command()
@@ -155,6 +177,7 @@ def coordinator(
     connect,
     listen,
     connect_timeout,
+    peer_listen,
     exit_with_parent,
     frame_timeout,
     startup_timeout,
@@ -164,9 +187,9 @@ def coordinator(
     """The central coordinator: readiness, lockstep, fusion (EKF), the policy's CC half."""
     _sigterm_as_interrupt()
     stop = _stop_check(exit_with_parent)
-    with _transport("cc", connect, listen, connect_timeout) as t:
+    with _transport("cc", connect, listen, connect_timeout, peer_listen) as t:
         ctx = _context(t, run_id, 60.0, stop, replay)
-        bus_actors.run_coordinator(
+        run_coordinator(
             t,
             ctx,
             stop,
@@ -182,11 +205,13 @@ def coordinator(
 @_replay_option
 @_bus_options
 @_timeouts
-def emulator(run_id, replay, connect, listen, connect_timeout, exit_with_parent, frame_timeout):
+def emulator(
+    run_id, replay, connect, listen, connect_timeout, peer_listen, exit_with_parent, frame_timeout
+):
     """The RF front-end emulator: every node's IQ, the interference tape and truth."""
     _sigterm_as_interrupt()
     stop = _stop_check(exit_with_parent)
-    with _transport("emulator", connect, listen, connect_timeout) as t:
+    with _transport("emulator", connect, listen, connect_timeout, peer_listen) as t:
         ctx = _context(t, run_id, 60.0, stop, replay)
         source = None
         if replay is not None:  # the recording's tape, streamed from the file
@@ -195,7 +220,7 @@ def emulator(run_id, replay, connect, listen, connect_timeout, exit_with_parent,
 
             source = RecordedTape(open_run_log(replay), ctx.scenario, ctx.frames)
         try:
-            bus_actors.run_emulator(t, ctx, stop, frame_timeout_s=frame_timeout, source=source)
+            run_emulator(t, ctx, stop, frame_timeout_s=frame_timeout, source=source)
         finally:
             if source is not None:
                 source.close()
@@ -227,6 +252,14 @@ def emulator(run_id, replay, connect, listen, connect_timeout, exit_with_parent,
     metavar="PORT",
     help="Also serve the recorded topics live to Foxglove (WebSocket on 127.0.0.1:PORT).",
 )
+@click.option(
+    "--nice",
+    type=click.IntRange(min=0, max=19),
+    default=0,
+    show_default=True,
+    help="Lower this process's CPU priority by N: the recorder is off the lockstep path, so "
+    "on a busy machine the lockstep processes go first and it catches up in their waits.",
+)
 @_replay_option
 @_bus_options
 def recorder(
@@ -243,13 +276,17 @@ def recorder(
     compression,
     no_views,
     serve_port,
+    nice,
     replay,
     connect,
     listen,
     connect_timeout,
+    peer_listen,
     exit_with_parent,
 ):
     """The recorder: serves the run info, writes every message of the run to FILE.mcap."""
+    if nice:
+        os.nice(nice)  # before the session opens: its threads inherit the priority
     _sigterm_as_interrupt()
     if run_info is not None:
         info = codec.decode("crn_hil.RunInfo", Path(run_info).read_bytes())
@@ -262,7 +299,7 @@ def recorder(
     stop = _stop_check(exit_with_parent)
     ctx = bus_actors.RunContext.from_info(info, _replay_geometry(replay))
     with (
-        _transport("recorder", connect, listen, connect_timeout) as t,
+        _transport("recorder", connect, listen, connect_timeout, peer_listen) as t,
         RunLogWriter(out, chunk_size=chunk_size, compression=compression, force=force) as w,
     ):
         w.start(info)
@@ -275,7 +312,7 @@ def recorder(
             live = LiveView(serve_port)
             click.echo(f"live view: open {live.url} in Foxglove", err=True)
         try:
-            rep = bus_actors.run_recorder(
+            rep = run_recorder(
                 t, w, ctx, stop, views_on=not no_views, tee=live.log if live else None
             )
         finally:

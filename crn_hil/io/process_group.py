@@ -43,7 +43,9 @@ CHILD_CONNECT_TIMEOUT_S = 30.0  # children start before the hub; startup is slow
 
 
 START_METHODS = ("forkserver", "subprocess")
-_PRELOAD = ["crn_hil.cli.bus_processes", "crn_hil.io.bus_actors", "crn_hil.io.zenoh_bus"]
+_PRELOAD = ["crn_hil.cli.bus_processes", "crn_hil.io.bus_recorder", "crn_hil.io.zenoh_bus"]
+PEER_LISTEN = "tcp/127.0.0.1:0"  # each child's own endpoint: a free loopback port
+RECORDER_NICE = 10  # the recorder is off the lockstep path: it yields the CPU to it
 _mp_context = None
 
 
@@ -181,6 +183,7 @@ class ProcessGroup:
         return not self.alive()
 
     def close(self) -> None:
+        atexit.unregister(self.close)
         if not self.alive():
             return
         self.signal_all(signal.SIGTERM)
@@ -188,7 +191,6 @@ class ProcessGroup:
         if not self.wait(GRACE_S):
             self.signal_all(signal.SIGKILL)
             self.wait(GRACE_S)
-        atexit.unregister(self.close)
 
     def __enter__(self) -> ProcessGroup:
         return self
@@ -201,23 +203,17 @@ class ProcessGroup:
 class DistributedResult:
     frames: int
     wall_s: float  # from starting the processes to the recorder's exit
-    run_wall_s: float  # from frame 0's release to the last frame done
+    run_wall_s: float  # from the CC's start (every process ready) to the last frame done
     pids: dict[str, int]
     node_exits: dict[int, int] = field(default_factory=dict)  # nodes that died: exit code
     endpoint: str = ""
-    startup_s: float = 0.0  # processes started -> frame 0 released (start-up, readiness)
+    startup_s: float = 0.0  # processes started -> the CC's start (start-up, readiness)
     drain_s: float = 0.0  # last frame fused -> recorder finished and exited
 
 
-def _child_args(extra: list[str], endpoint: str) -> list[str]:
-    return [
-        *extra,
-        "--connect",
-        endpoint,
-        "--connect-timeout",
-        str(CHILD_CONNECT_TIMEOUT_S),
-        "--exit-with-parent",
-    ]
+def _child_args(extra: list[str], endpoint: str, peers: bool) -> list[str]:
+    args = [*extra, "--connect", endpoint, "--connect-timeout", str(CHILD_CONNECT_TIMEOUT_S)]
+    return [*args, *(["--peer-listen", PEER_LISTEN] if peers else []), "--exit-with-parent"]
 
 
 def record_distributed(
@@ -236,11 +232,14 @@ def record_distributed(
     start: str = "forkserver",
     serve_port: int | None = None,
     replay: str | Path | None = None,
+    peers: bool = True,
 ) -> DistributedResult:
     """Run ``info``'s trial as separate processes over Zenoh and record it to ``out``.
 
     ``replay``: a recording whose geometry every process uses and whose tape the emulator
-    streams as its interference (``crn-hil replay --bus zenoh``)."""
+    streams as its interference (``crn-hil replay --bus zenoh``). ``peers``: the children
+    are Zenoh peers that link directly with each other on loopback (the hub only
+    introduces them); False: clients whose every message goes through the hub."""
     scenario_nodes = int(info.scenario["network"]["nodes"])
     endpoint = listen or local_endpoint()
     workdir = Path(tempfile.mkdtemp(prefix="crn-hil-run-"))
@@ -254,6 +253,7 @@ def record_distributed(
     rec_args += ["--chunk-size", str(chunk_size)] if chunk_size else []
     rec_args += [] if views_on else ["--no-views"]
     rec_args += ["--serve", str(serve_port)] if serve_port is not None else []
+    rec_args += ["--nice", str(RECORDER_NICE)]
     cc_args = ["coordinator", *run, *ft, "--wait-for", "hub"]
     cc_args += ["--realtime"] if realtime else []
     t_spawn = time.monotonic()
@@ -264,11 +264,12 @@ def record_distributed(
                 # forked by the server (which never opens a session), not by this process
                 _forkserver_running()
                 hub = stack.enter_context(ZenohTransport("hub", listen=endpoint))
-            rec = group.spawn("recorder", _child_args(rec_args, endpoint))
-            group.spawn("emulator", _child_args(["emulator", *run, *ft], endpoint))
+            rec = group.spawn("recorder", _child_args(rec_args, endpoint, peers))
+            group.spawn("emulator", _child_args(["emulator", *run, *ft], endpoint, peers))
             for m in range(scenario_nodes):
-                group.spawn(f"node/{m}", _child_args(["node", "--id", str(m), *run], endpoint))
-            group.spawn("cc", _child_args(cc_args, endpoint))
+                node_args = ["node", "--id", str(m), *run]
+                group.spawn(f"node/{m}", _child_args(node_args, endpoint, peers))
+            group.spawn("cc", _child_args(cc_args, endpoint, peers))
             if start != "forkserver":  # fork+exec'd children first, then this session
                 hub = stack.enter_context(ZenohTransport("hub", listen=endpoint))
             pids = {c.role: c.proc.pid for c in group.children}
@@ -279,20 +280,21 @@ def record_distributed(
 
 def _supervise(group, hub, rec, info, pids, progress, on_started, t0: float) -> DistributedResult:
     done_key = topics.control_key(info.run_id, "frame_done")
-    release_key = topics.control_key(info.run_id, "release")
+    start_key = topics.control_key(info.run_id, "start")
     node_exits: dict[int, int] = {}
     frames, t_first, t_last = 0, None, None
     endpoint = hub.endpoint
     hub.subscribe(done_key)
-    hub.subscribe(release_key)
+    hub.subscribe(start_key)
     hub.declare_alive(topics.control_key(info.run_id, "alive/hub"))  # frame 0 waits for it
     if on_started is not None:
         on_started(pids)
     while True:
         msg = hub.recv(0.05)
         while msg is not None:
-            if msg.key == release_key and t_first is None:
+            if msg.key == start_key and t_first is None:
                 t_first = time.monotonic()
+                hub.unsubscribe(start_key)
             elif msg.key == done_key:
                 frames = json.loads(msg.payload)["frame"] + 1
                 t_last = time.monotonic()

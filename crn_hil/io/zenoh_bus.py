@@ -6,11 +6,16 @@ inbox queue; callbacks only enqueue), liveliness tokens for readiness, one serve
 (the run info). ``InprocHub`` connects transports of one process (tests, threads);
 ``ZenohTransport`` is a Zenoh session (router = the hub, or client of a hub).
 
-Zenoh settings that matter (SPEC §9): multicast scouting and gossip off; listen only on
-the endpoint given (default ``tcp/127.0.0.1:<free port>``); workers are ``client``s of a
-``router`` (a peer with gossip off sees nothing); BLOCK congestion control + reliable for
-every put; the router's block timeout raised so a slow recorder is back-pressured, not
+Zenoh settings that matter (SPEC §9): multicast scouting off; listen only on the endpoint
+given (default ``tcp/127.0.0.1:<free port>``); a worker is either a ``client`` of the
+``router`` (everything goes through the hub; gossip off) or a ``peer`` with gossip on that
+listens on its own endpoint (``tcp/127.0.0.1:0`` on one machine) and links directly with
+every other peer (a peer with gossip off sees nothing); BLOCK congestion control +
+reliable for every put; the block timeout raised so a slow recorder is back-pressured, not
 disconnected; ``connect/timeout_ms`` so an unreachable hub is a clear error, not a hang.
+Received samples are put into one unbounded inbox by callbacks that run on Zenoh's own
+network thread (``indirect=False``: no extra Python thread per subscriber, one thread
+hand-off per message, and the callbacks do not keep a process alive).
 """
 
 from __future__ import annotations
@@ -20,8 +25,7 @@ import os
 import queue
 import socket
 import threading
-from dataclasses import dataclass
-from typing import Protocol
+from typing import NamedTuple, Protocol
 
 from crn_hil.errors import TransportError
 
@@ -29,8 +33,7 @@ DEFAULT_CONNECT_TIMEOUT_S = 10.0
 BLOCK_WAIT_BEFORE_CLOSE_US = 600_000_000  # 10 min: back-pressure instead of dropping a link
 
 
-@dataclass(frozen=True)
-class BusMessage:
+class BusMessage(NamedTuple):
     """One inbox entry. kind: ``put`` (a sample), ``alive`` / ``gone`` (liveliness)."""
 
     key: str
@@ -44,6 +47,7 @@ class Transport(Protocol):
 
     def publish(self, key: str, payload: bytes) -> None: ...
     def subscribe(self, key_expr: str) -> None: ...
+    def unsubscribe(self, key_expr: str) -> None: ...
     def watch_alive(self, key_expr: str) -> None: ...
     def declare_alive(self, key: str) -> None: ...
     def serve(self, key: str, payload: bytes) -> None: ...
@@ -121,6 +125,10 @@ class InprocTransport:
     def subscribe(self, key_expr: str) -> None:
         self.subs.append(key_expr)
 
+    def unsubscribe(self, key_expr: str) -> None:
+        if key_expr in self.subs:
+            self.subs.remove(key_expr)
+
     def watch_alive(self, key_expr: str) -> None:
         self.watches.append(key_expr)
         with self.hub.lock:
@@ -169,38 +177,56 @@ def session_config(
     mode: str,
     endpoint: str,
     connect_timeout_s: float = DEFAULT_CONNECT_TIMEOUT_S,
+    peer_listen: str | None = None,
 ):
-    """Zenoh config: ``router`` listening on ``endpoint`` or ``client`` connecting to it."""
+    """Zenoh config: a ``router`` listening on ``endpoint``, a ``client`` connecting to it,
+    or a ``peer`` connecting to it and listening on ``peer_listen`` (gossip on, so the peers
+    find each other's endpoints through the router and link directly)."""
     import zenoh
 
     _check_endpoint(endpoint)
     c = zenoh.Config()
     c.insert_json5("mode", json.dumps(mode))
     c.insert_json5("scouting/multicast/enabled", "false")
-    c.insert_json5("scouting/gossip/enabled", "false")
+    # gossip only carries endpoints over links that exist (no multicast): the router needs
+    # it to introduce its peers to each other; a client has no use for it
+    c.insert_json5("scouting/gossip/enabled", json.dumps(mode != "client"))
     c.insert_json5(
         "transport/link/tx/queue/congestion_control/block/wait_before_close",
         str(BLOCK_WAIT_BEFORE_CLOSE_US),
     )
     if mode == "router":
         c.insert_json5("listen/endpoints", json.dumps([endpoint]))
+        return c
+    if mode == "peer":
+        if peer_listen is None:
+            raise TransportError("a peer needs its own listen endpoint, e.g. tcp/127.0.0.1:0")
+        _check_endpoint(peer_listen)
+        c.insert_json5("listen/endpoints", json.dumps([peer_listen]))
+        c.insert_json5("connect/exit_on_failure", "true")
+        c.insert_json5("scouting/delay", "0")  # readiness is our own handshake (tokens)
     elif mode == "client":
         c.insert_json5("listen/endpoints", "[]")
-        c.insert_json5("connect/endpoints", json.dumps([endpoint]))
-        c.insert_json5("connect/timeout_ms", str(max(int(connect_timeout_s * 1000), 1)))
-        c.insert_json5(
-            "connect/retry", "{period_init_ms: 100, period_max_ms: 500, period_increase_factor: 2}"
-        )
     else:
-        raise TransportError(f"session mode {mode!r}: use router or client")
+        raise TransportError(f"session mode {mode!r}: use router, peer or client")
+    c.insert_json5("connect/endpoints", json.dumps([endpoint]))
+    c.insert_json5("connect/timeout_ms", str(max(int(connect_timeout_s * 1000), 1)))
+    c.insert_json5(
+        "connect/retry", "{period_init_ms: 100, period_max_ms: 500, period_increase_factor: 2}"
+    )
     return c
 
 
-def open_session(mode: str, endpoint: str, connect_timeout_s: float = DEFAULT_CONNECT_TIMEOUT_S):
+def open_session(
+    mode: str,
+    endpoint: str,
+    connect_timeout_s: float = DEFAULT_CONNECT_TIMEOUT_S,
+    peer_listen: str | None = None,
+):
     import zenoh
 
     try:
-        return zenoh.open(session_config(mode, endpoint, connect_timeout_s))
+        return zenoh.open(session_config(mode, endpoint, connect_timeout_s, peer_listen))
     except zenoh.ZError as err:
         exc = str(err).split(" at /")[0].strip()
         if mode == "router":
@@ -215,8 +241,9 @@ def open_session(mode: str, endpoint: str, connect_timeout_s: float = DEFAULT_CO
 
 
 class ZenohTransport:
-    """A Zenoh session as a Transport. Use as a context manager (closing the session is
-    what lets a process with callback subscribers exit)."""
+    """A Zenoh session as a Transport: the hub (``listen``: router) or a worker
+    (``connect``: a client of the hub, or with ``peer_listen`` a peer that links directly
+    with the other peers). Use as a context manager: closing the session ends its links."""
 
     def __init__(
         self,
@@ -225,20 +252,26 @@ class ZenohTransport:
         connect: str | None = None,
         listen: str | None = None,
         connect_timeout_s: float = DEFAULT_CONNECT_TIMEOUT_S,
+        peer_listen: str | None = None,
     ):
         import zenoh
 
         self._z = zenoh
         if (connect is None) == (listen is None):
             raise TransportError("give exactly one of --connect ENDPOINT or --listen ENDPOINT")
-        mode, endpoint = ("client", connect) if connect is not None else ("router", listen)
-        self.endpoint = endpoint
-        self.session = open_session(mode, endpoint, connect_timeout_s)
+        if connect is not None:
+            mode, endpoint = ("client" if peer_listen is None else "peer"), connect
+        else:
+            mode, endpoint = "router", listen
+        self.endpoint, self.mode = endpoint, mode
+        self.session = open_session(mode, endpoint, connect_timeout_s, peer_listen)
         self.sender_id = f"{sender_tag(role)}|zid={self.session.zid()}"
         self._att = self.sender_id.encode()
-        self.inbox: queue.Queue[BusMessage] = queue.Queue()  # unbounded: rx never blocks
+        self.inbox: queue.SimpleQueue[BusMessage] = queue.SimpleQueue()  # unbounded
         self._pubs: dict[str, object] = {}
+        self._subs: dict[str, object] = {}
         self._keep: list[object] = []
+        self._senders: dict[bytes, str] = {}
         self._closed = False
 
     def __enter__(self) -> ZenohTransport:
@@ -247,15 +280,19 @@ class ZenohTransport:
     def __exit__(self, *exc) -> None:
         self.close()
 
+    def _direct(self, fn):
+        """``fn`` called on Zenoh's network thread (no Python thread of its own)."""
+        return self._z.handlers.Callback(fn, indirect=False)
+
     def _on_sample(self, sample) -> None:
         att = sample.attachment
-        self.inbox.put(
-            BusMessage(
-                str(sample.key_expr),
-                sample.payload.to_bytes(),
-                att.to_bytes().decode("utf-8", "replace") if att is not None else "",
+        sender = ""
+        if att is not None:
+            raw = att.to_bytes()
+            sender = self._senders.get(raw) or self._senders.setdefault(
+                raw, raw.decode("utf-8", "replace")
             )
-        )
+        self.inbox.put(BusMessage(str(sample.key_expr), sample.payload.to_bytes(), sender))
 
     def _on_alive(self, sample) -> None:
         kind = "gone" if sample.kind == self._z.SampleKind.DELETE else "alive"
@@ -271,14 +308,23 @@ class ZenohTransport:
                 reliability=z.Reliability.RELIABLE,
             )
             self._pubs[key] = pub
-        pub.put(bytes(payload), attachment=self._att)
+        pub.put(payload, attachment=self._att)
 
     def subscribe(self, key_expr: str) -> None:
-        self._keep.append(self.session.declare_subscriber(key_expr, self._on_sample))
+        self._subs[key_expr] = self.session.declare_subscriber(
+            key_expr, self._direct(self._on_sample)
+        )
+
+    def unsubscribe(self, key_expr: str) -> None:
+        sub = self._subs.pop(key_expr, None)
+        if sub is not None:
+            sub.undeclare()
 
     def watch_alive(self, key_expr: str) -> None:
         self._keep.append(
-            self.session.liveliness().declare_subscriber(key_expr, self._on_alive, history=True)
+            self.session.liveliness().declare_subscriber(
+                key_expr, self._direct(self._on_alive), history=True
+            )
         )
 
     def declare_alive(self, key: str) -> None:
@@ -286,7 +332,9 @@ class ZenohTransport:
 
     def serve(self, key: str, payload: bytes) -> None:
         data = bytes(payload)
-        self._keep.append(self.session.declare_queryable(key, lambda q: q.reply(key, data)))
+        self._keep.append(
+            self.session.declare_queryable(key, self._direct(lambda q: q.reply(key, data)))
+        )
 
     def fetch(self, key: str, timeout_s: float) -> bytes | None:
         for rep in self.session.get(key, timeout=timeout_s):

@@ -1,0 +1,293 @@
+"""The recorder's process loop: serve the run info, record the run, finish the file, ack.
+
+``BusRecorder`` groups the bus messages of each frame and writes them in ``FrameLogger``'s
+order (the same bytes as the in-process record), plus the metrics and Foxglove views it
+computes itself (they never cross the bus). It writes the codec bytes it received.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import math
+import signal
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+from crn_hil.emulator import EmulatorOutput
+from crn_hil.engine import frame_metrics
+from crn_hil.errors import TransportError
+from crn_hil.io import codec, topics, views
+from crn_hil.io.bus_actors import (
+    BUS_METADATA_NAME,
+    POLL_S,
+    Presence,
+    RunContext,
+    StopCheck,
+    js,
+    recv,
+)
+from crn_hil.io.codec import FrameMetrics
+from crn_hil.io.mcap_log import RunLogWriter
+from crn_hil.io.zenoh_bus import BusMessage, Transport
+from crn_hil.messages import Feedback, IQBlock, NodeEstimate
+
+
+@dataclass
+class _Frame:
+    tape: bytes | None = None
+    tape_msg: Any = None
+    truth: Any = None
+    truth_b: bytes | None = None
+    state: Any = None
+    state_b: bytes | None = None
+    iq: dict[int, tuple[IQBlock, bytes]] = field(default_factory=dict)
+    est: dict[int, tuple[NodeEstimate, bytes]] = field(default_factory=dict)
+    fb: dict[int, list[tuple[Feedback, bytes]]] = field(default_factory=dict)
+    release: dict | None = None
+    done: dict | None = None
+
+
+def missing_estimate(frame: int, node: int, channel: int) -> NodeEstimate:
+    """Stand-in for a node that sent nothing (metrics/plots only; never recorded)."""
+    return NodeEstimate(
+        frame, node, channel, False, False, None, None, None, None, None, None, None, None,
+        math.nan, (),
+    )  # fmt: skip
+
+
+@dataclass
+class RecorderReport:
+    frames: int = 0
+    messages: int = 0
+    complete: bool = False
+    missing: dict[int, list[int]] = field(default_factory=dict)
+    late_frames: int = 0
+    senders: dict[str, set[str]] = field(default_factory=dict)
+
+
+def recorded_keys(ctx: RunContext) -> list[str]:
+    """Key expressions of every recorded topic of the run (``*`` for the node index). The
+    control keys other than the few the recorder needs are not subscribed to."""
+    base = f"{topics.KEY_PREFIX}/{ctx.run_id}"
+    data = [base + t.pattern.replace("{m}", "*") for t in topics.TOPICS if t.on_bus]
+    return data + [ctx.ctl(name) for name in ("release", "frame_done", "eos", "shutdown")]
+
+
+class BusRecorder:
+    """Groups the bus messages of each frame and writes them in the in-process order
+    (the same bytes as ``FrameLogger``), plus metrics and the Foxglove views. An estimate
+    the CC did not fuse (it came after the CC timed its node out) is not written."""
+
+    def __init__(
+        self,
+        w: RunLogWriter,
+        ctx: RunContext,
+        views_on: bool = True,
+        tee: Callable[[str, int, bytes], None] | None = None,
+    ):
+        self.w, self.ctx, self.views_on, self.tee = w, ctx, views_on, tee
+        self.frames: dict[int, _Frame] = {}
+        self.geometry: bytes | None = None
+        self.next = 0
+        self.eos: int | None = None
+        self.report = RecorderReport()
+        self.scalars = views.ScalarView(ctx.nodes)
+        self._ctl = {ctx.ctl(n): n for n in ("release", "frame_done", "eos")}
+        self._topic: dict[str, tuple[str | None, str]] = {}
+
+    def _f(self, k: int) -> _Frame:
+        return self.frames.setdefault(k, _Frame())
+
+    def on_message(self, msg: BusMessage) -> None:
+        name = self._ctl.get(msg.key)
+        if name is not None:
+            d = json.loads(msg.payload)
+            if name == "release":
+                self._f(d["frame"]).release = d
+            elif name == "frame_done":
+                self._f(d["frame"]).done = d
+            else:
+                self.eos = int(d["frames"])
+            return
+        if self.ctx.ctl_name(msg.key) is not None:
+            return
+        ts = self._topic.get(msg.key)
+        if ts is None:
+            ts = self._topic[msg.key] = topics.topic_for_key(msg.key)[1:]
+        topic, schema = ts
+        if topic is None:
+            return
+        self.report.senders.setdefault(topic, set()).add(msg.sender)
+        p = msg.payload
+        if topic == topics.GEOMETRY:
+            self.geometry = p
+            return
+        obj = codec.decode(schema, p)
+        f = self._f(obj.frame)
+        if topic == topics.TAPE:
+            f.tape, f.tape_msg = p, obj
+        elif topic == topics.TRUTH:
+            f.truth, f.truth_b = obj, p
+        elif topic == topics.STATE:
+            f.state, f.state_b = obj, p
+        elif schema == "crn_hil.IQBlock":
+            f.iq[obj.node] = (obj, p)
+        elif schema == "crn_hil.NodeEstimate":
+            f.est[obj.node] = (obj, p)
+        elif schema == "crn_hil.Feedback":
+            f.fb.setdefault(obj.node, []).append((obj, p))
+
+    def _complete(self, k: int) -> bool:
+        f = self.frames.get(k)
+        if f is None or f.done is None or f.release is None or f.state is None:
+            return False
+        if f.tape is None or f.truth is None or len(f.iq) < self.ctx.nodes:
+            return False
+        if k == 0 and self.geometry is None:
+            return False
+        want = f.release["feedback"]
+        if any(len(f.fb.get(m, [])) < want.count(m) for m in range(self.ctx.nodes)):
+            return False
+        return all(m in f.est for m in range(self.ctx.nodes) if m not in f.done["missing"])
+
+    def pump(self) -> None:
+        while self._complete(self.next):
+            self._write(self.next, self.frames.pop(self.next))
+            self.next += 1
+
+    @property
+    def done(self) -> bool:
+        return self.eos is not None and self.next >= self.eos
+
+    def _put(self, topic: str, t_ns: int, payload: bytes) -> None:
+        self.w.write(topic, t_ns, payload)
+        if self.tee is not None:
+            self.tee(topic, t_ns, payload)
+
+    def _write(self, k: int, f: _Frame) -> None:
+        ctx, w = self.ctx, self
+        t = topics.frame_time_ns(ctx.scenario.frame_s, k)
+        if k == 0:
+            w._put(topics.GEOMETRY, t, self.geometry)
+        w._put(topics.TAPE, t, f.tape)
+        inbox: list[Feedback] = []
+        for m in f.release["feedback"]:
+            msg, p = f.fb[m].pop(0)
+            inbox.append(msg)
+            w._put(topics.feedback(m), t, p)
+        blocks = [f.iq[m][0] for m in range(ctx.nodes)]
+        for m in range(ctx.nodes):
+            w._put(topics.iq(m), t, f.iq[m][1])
+        fused = sorted(m for m in f.est if m not in f.done["missing"])
+        present = [f.est[m][0] for m in fused]
+        for m in fused:
+            w._put(topics.estimate(m), t, f.est[m][1])
+        w._put(topics.STATE, t, f.state_b)
+        w._put(topics.TRUTH, t, f.truth_b)
+        full = [
+            f.est[m][0] if m in fused else missing_estimate(k, m, blocks[m].channel)
+            for m in range(ctx.nodes)
+        ]
+        emulated = EmulatorOutput(blocks, f.tape_msg, f.truth)
+        counted = sum(msg.value_count for msg in inbox if msg.counted)
+        metrics = frame_metrics(f.truth.sinr, emulated, full, f.state, counted)
+        metrics["channels"] = [b.channel for b in blocks]
+        w._put(topics.METRICS, t, codec.encode(FrameMetrics(k, metrics)))
+        if self.views_on:
+            geo = ctx.geometry
+            n = ctx.scenario.channels.count
+            w._put(topics.SCENE, t, views.scene_update(t, geo, f.truth, f.state, present, n))
+            for b in blocks:
+                w._put(
+                    topics.range_doppler(b.node),
+                    t,
+                    views.range_doppler_image(t, b, ctx.scenario.pulse_samples),
+                )
+            w._put(topics.SCALARS, t, self.scalars.encode(k, full, f.truth, metrics))
+        for m in f.done["missing"]:
+            self.report.missing.setdefault(m, []).append(k)
+        self.report.late_frames += bool(f.done.get("late"))
+        self.report.frames = k + 1
+
+    def metadata(self, interrupted: str | None = None) -> dict[str, str]:
+        r = self.report
+        return {
+            "frames_recorded": str(r.frames),
+            "frames_expected": str(self.ctx.frames),
+            "missing": js({str(m): v for m, v in sorted(r.missing.items())}).decode(),
+            "late_frames": str(r.late_frames),
+            "senders": js({k: sorted(v) for k, v in sorted(r.senders.items())}).decode(),
+            "interrupted": interrupted or "",
+        }
+
+
+@contextlib.contextmanager
+def signals_deferred():
+    """Hold SIGTERM and SIGINT until the block is done (they are delivered afterwards)."""
+    held = {signal.SIGTERM, signal.SIGINT}
+    old = signal.pthread_sigmask(signal.SIG_BLOCK, held)
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, old)
+
+
+def run_recorder(
+    t: Transport,
+    w: RunLogWriter,
+    ctx: RunContext,
+    stop: StopCheck | None = None,
+    *,
+    views_on: bool = True,
+    shutdown_timeout_s: float = 10.0,
+    tee: Callable[[str, int, bytes], None] | None = None,
+) -> RecorderReport:
+    """Serve the run info, record the run's topics, finish the file, ack the drain.
+
+    ``w`` must be started. On any exit (also Ctrl-C / SIGTERM) the file is finished, so it
+    holds every frame completed so far."""
+    t.serve(ctx.key(topics.RUN_INFO_PATH), codec.encode(ctx.info))
+    for key in recorded_keys(ctx):
+        t.subscribe(key)
+    presence = Presence(t, ctx, "recorder")
+    rec = BusRecorder(w, ctx, views_on, tee)
+    presence.announce()
+    shut_key = ctx.ctl("shutdown")
+    interrupted: str | None = "stopped before the end of the run"
+    try:
+        while not rec.done:
+            msg = recv(t, stop)
+            if msg is None:
+                continue
+            if msg.kind == "put":
+                if msg.key == shut_key:
+                    interrupted = "the coordinator shut the run down before the end"
+                    break
+                rec.on_message(msg)
+                rec.pump()
+            elif presence.on(msg) == "cc" and msg.kind == "gone":
+                raise TransportError(
+                    f"recorder: the coordinator left the run after frame {rec.next}"
+                )
+        else:
+            interrupted = None
+    finally:
+        if not w.finished:
+            with signals_deferred():  # a second SIGTERM/Ctrl-C must not cut the footer
+                w.add_metadata(BUS_METADATA_NAME, rec.metadata(interrupted))
+                w.finish()
+    rec.report.messages = w.messages
+    rec.report.complete = interrupted is None
+    if interrupted is None:
+        t.publish(ctx.ctl("ack"), js({"frames": rec.next, "messages": w.messages}))
+        deadline = time.monotonic() + shutdown_timeout_s
+        while time.monotonic() < deadline:
+            msg = t.recv(POLL_S)
+            if msg is not None and (
+                msg.key == shut_key or (presence.on(msg) == "cc" and msg.kind == "gone")
+            ):
+                break
+    return rec.report
