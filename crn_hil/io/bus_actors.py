@@ -171,3 +171,26 @@ class Presence:
                 self._check()
                 return role if prefix == self._alive else None
         return None
+
+
+def bundle(header: dict[str, Any], parts: list[bytes]) -> bytes:
+    """One control message that carries binary parts: the JSON header (plus the parts'
+    sizes), a newline, then the parts back to back. JSON has no raw newline in it."""
+    return js({**header, "sizes": [len(p) for p in parts]}) + b"\n" + b"".join(parts)
+
+
+def bundle_header(payload: bytes) -> dict[str, Any]:
+    return json.loads(payload[: payload.index(b"\n")])
+
+
+def unbundle(payload: bytes) -> tuple[dict[str, Any], list[bytes]]:
+    """The header and the parts of a ``bundle``."""
+    cut = payload.index(b"\n")
+    header = json.loads(payload[:cut])
+    parts, pos = [], cut + 1
+    for n in header["sizes"]:
+        parts.append(payload[pos : pos + n])
+        pos += n
+    if pos != len(payload):
+        raise TransportError(f"a bundle of {len(payload)} bytes has {len(payload) - pos} extra")
+    return header, parts

@@ -19,6 +19,7 @@ from crn_hil.io.bus_actors import (
     Presence,
     RunContext,
     StopCheck,
+    bundle,
     js,
     recv,
 )
@@ -62,14 +63,16 @@ def run_coordinator(
     truth_key, ack_key, emitted_key = ctx.ctl("true_sinr"), ctx.ctl("ack"), ctx.ctl("emitted")
     for key in (truth_key, ack_key, emitted_key):
         t.subscribe(key)
+    rel_key, done_key = ctx.ctl("release"), ctx.ctl("frame_done")
     presence = Presence(t, ctx, "cc", watch_ready=True)
     presence.announce()
     cc_half, _ = make_halves(info.policy, ctx.setup)
     dead: set[int] = set()
-    est: dict[int, dict[int, NodeEstimate]] = {}
+    est: dict[int, dict[int, tuple[NodeEstimate, bytes, str]]] = {}  # + payload, sender
     truth: dict[int, np.ndarray] = {}
     emitted: dict[int, list[int]] = {}
     report = CoordinatorReport()
+    fused = [0]  # frames before this one are fused
     emulator_wait_s = frame_timeout_s + EMULATOR_GRACE_S
 
     def handle(msg: BusMessage | None) -> None:
@@ -77,7 +80,8 @@ def run_coordinator(
             return
         if msg.key in est_keys:
             e = codec.decode("crn_hil.NodeEstimate", msg.payload)
-            est.setdefault(e.frame, {})[e.node] = e
+            if e.frame >= fused[0]:  # one that comes after its frame was fused is dropped
+                est.setdefault(e.frame, {})[e.node] = (e, msg.payload, msg.sender)
         elif msg.key == emitted_key:
             d = json.loads(msg.payload)
             emitted[d["frame"]] = d["dropped"]
@@ -128,21 +132,31 @@ def run_coordinator(
         )
         return truth.pop(j)
 
+    inbox_parts: list[tuple[int, bytes]] = []  # the released frame's feedback, encoded
+
     def release(k: int, feedback: list[Feedback], gates) -> None:
-        inbox = [f for f in feedback if f.frame == k]
-        for f in inbox:
-            t.publish(ctx.key(topics.feedback(f.node)), codec.encode(f))
-        t.publish(
-            ctx.ctl("release"),
-            js({"frame": k, "gates": [int(g) for g in gates], "feedback": [f.node for f in inbox]}),
-        )
+        """Frame k's gates and inbox to the nodes and the emulator, in one message."""
+        inbox_parts[:] = [(f.node, codec.encode(f)) for f in feedback if f.frame == k]
+        header = {"frame": k, "gates": [int(g) for g in gates]}
+        header["feedback"] = [m for m, _ in inbox_parts]
+        t.publish(rel_key, bundle(header, [p for _, p in inbox_parts]))
+
+    def frame_done(k: int, got, state_b: bytes, missing: list[int], late: bool) -> None:
+        """Frame k's record for the recorder (and the hub's progress): its feedback, the
+        estimates fused (with their senders) and the state."""
+        names = [topics.feedback(m) for m, _ in inbox_parts]
+        names += [topics.estimate(m) for m in sorted(got)] + [topics.STATE]
+        parts = [p for _, p in inbox_parts] + [got[m][1] for m in sorted(got)] + [state_b]
+        senders = [""] * len(inbox_parts) + [got[m][2] for m in sorted(got)] + [""]
+        header = {"frame": k, "missing": missing, "late": late, "topics": names}
+        header |= {"senders": senders, "feedback": [m for m, _ in inbox_parts]}
+        t.publish(done_key, bundle(header, parts))
 
     feedback = cc_half.reset(ctx.setup, keyed_rng(info.seed, f"policy-cc:{info.policy}"))
     if cc_half.needs_truth:
         feedback += cc_half.update(-1, [], None, wait_truth(0))
     cc = Coordinator(s, ctx.setup, cc_half)
     release(0, feedback, cc.first_gates())
-    state_key, done_key = ctx.key(topics.STATE), ctx.ctl("frame_done")
     t0 = time.monotonic()
     for k in range(K):
         # the per-frame timeout runs from the IQ's emission: the emulator applies its own
@@ -160,12 +174,13 @@ def run_coordinator(
                 break
             handle(recv(t, stop))
         got = est.pop(k, {})
+        fused[0] = k + 1
         missing = [m for m in range(M) if m not in got]
         for m in missing:
             report.missing.setdefault(m, []).append(k)
         truth_next = wait_truth(k + 1) if cc_half.needs_truth and k + 1 < K else None
-        state, feedback = cc.step(k, [got[m] for m in sorted(got)], truth_next)
-        t.publish(state_key, codec.encode(state))
+        state, feedback = cc.step(k, [got[m][0] for m in sorted(got)], truth_next)
+        state_b = codec.encode(state)
         late = False
         if realtime:
             due = t0 + (k + 1) * s.frame_s
@@ -173,7 +188,7 @@ def run_coordinator(
             report.late_frames += late
             while time.monotonic() < due:
                 time.sleep(min(due - time.monotonic(), POLL_S))
-        t.publish(done_key, js({"frame": k, "missing": missing, "late": late}))
+        frame_done(k, got, state_b, missing, late)
         report.frames = k + 1
         if k + 1 < K:
             release(k + 1, feedback, state.next_gates)

@@ -1,8 +1,11 @@
 """The recorder's process loop: serve the run info, record the run, finish the file, ack.
 
-``BusRecorder`` groups the bus messages of each frame and writes them in ``FrameLogger``'s
-order (the same bytes as the in-process record), plus the metrics and Foxglove views it
-computes itself (they never cross the bus). It writes the codec bytes it received.
+The recorder gets two messages per frame, both bundles of codec bytes: ``ctl/emulated``
+from the emulator (the tape, every node's IQ, the truth; the geometry at frame 0) and
+``ctl/frame_done`` from the CC (the frame's feedback, the estimates it fused, each with
+the node process that sent it, and the fused state). ``BusRecorder`` writes them in
+``FrameLogger``'s order (the same bytes as the in-process record), plus the metrics and
+Foxglove views it computes itself (they never cross the bus).
 """
 
 from __future__ import annotations
@@ -28,6 +31,7 @@ from crn_hil.io.bus_actors import (
     StopCheck,
     js,
     recv,
+    unbundle,
 )
 from crn_hil.io.codec import FrameMetrics
 from crn_hil.io.mcap_log import RunLogWriter
@@ -45,8 +49,8 @@ class _Frame:
     state_b: bytes | None = None
     iq: dict[int, tuple[IQBlock, bytes]] = field(default_factory=dict)
     est: dict[int, tuple[NodeEstimate, bytes]] = field(default_factory=dict)
-    fb: dict[int, list[tuple[Feedback, bytes]]] = field(default_factory=dict)
-    release: dict | None = None
+    fb: list[tuple[Feedback, bytes]] = field(default_factory=list)  # in inbox order
+    emulated: bool = False
     done: dict | None = None
 
 
@@ -69,17 +73,15 @@ class RecorderReport:
 
 
 def recorded_keys(ctx: RunContext) -> list[str]:
-    """Key expressions of every recorded topic of the run (``*`` for the node index). The
-    control keys other than the few the recorder needs are not subscribed to."""
-    base = f"{topics.KEY_PREFIX}/{ctx.run_id}"
-    data = [base + t.pattern.replace("{m}", "*") for t in topics.TOPICS if t.on_bus]
-    return data + [ctx.ctl(name) for name in ("release", "frame_done", "eos", "shutdown")]
+    """What the recorder subscribes to: the two per-frame bundles, the drain, shutdown."""
+    return [ctx.ctl(name) for name in ("emulated", "frame_done", "eos", "shutdown")]
 
 
 class BusRecorder:
-    """Groups the bus messages of each frame and writes them in the in-process order
-    (the same bytes as ``FrameLogger``), plus metrics and the Foxglove views. An estimate
-    the CC did not fuse (it came after the CC timed its node out) is not written."""
+    """Collects each frame's two bundles and writes the frame in the in-process order (the
+    same bytes as ``FrameLogger``), plus metrics and the Foxglove views. An estimate the CC
+    did not fuse (it came after the CC timed its node out) is not in the CC's bundle, so it
+    is not written."""
 
     def __init__(
         self,
@@ -95,38 +97,35 @@ class BusRecorder:
         self.eos: int | None = None
         self.report = RecorderReport()
         self.scalars = views.ScalarView(ctx.nodes)
-        self._ctl = {ctx.ctl(n): n for n in ("release", "frame_done", "eos")}
-        self._topic: dict[str, tuple[str | None, str]] = {}
+        self._keys = {ctx.ctl(n): n for n in ("emulated", "frame_done", "eos")}
+        self._schema: dict[str, str] = {}
 
     def _f(self, k: int) -> _Frame:
         return self.frames.setdefault(k, _Frame())
 
     def on_message(self, msg: BusMessage) -> None:
-        name = self._ctl.get(msg.key)
-        if name is not None:
-            d = json.loads(msg.payload)
-            if name == "release":
-                self._f(d["frame"]).release = d
-            elif name == "frame_done":
-                self._f(d["frame"]).done = d
+        name = self._keys.get(msg.key)
+        if name == "eos":
+            self.eos = int(json.loads(msg.payload)["frames"])
+        elif name is not None:
+            header, parts = unbundle(msg.payload)
+            f = self._f(header["frame"])
+            senders = header.get("senders") or [""] * len(parts)
+            for topic, p, sender in zip(header["topics"], parts, senders, strict=True):
+                self._part(f, topic, p, sender or msg.sender)
+            if name == "emulated":
+                f.emulated = True
             else:
-                self.eos = int(d["frames"])
-            return
-        if self.ctx.ctl_name(msg.key) is not None:
-            return
-        ts = self._topic.get(msg.key)
-        if ts is None:
-            ts = self._topic[msg.key] = topics.topic_for_key(msg.key)[1:]
-        topic, schema = ts
-        if topic is None:
-            return
-        self.report.senders.setdefault(topic, set()).add(msg.sender)
-        p = msg.payload
+                f.done = header
+
+    def _part(self, f: _Frame, topic: str, p: bytes, sender: str) -> None:
+        """One message of a bundle: ``p`` holds the codec bytes of ``topic``."""
+        self.report.senders.setdefault(topic, set()).add(sender)
         if topic == topics.GEOMETRY:
             self.geometry = p
             return
+        schema = self._schema.get(topic) or self._schema.setdefault(topic, topics.schema_of(topic))
         obj = codec.decode(schema, p)
-        f = self._f(obj.frame)
         if topic == topics.TAPE:
             f.tape, f.tape_msg = p, obj
         elif topic == topics.TRUTH:
@@ -138,20 +137,11 @@ class BusRecorder:
         elif schema == "crn_hil.NodeEstimate":
             f.est[obj.node] = (obj, p)
         elif schema == "crn_hil.Feedback":
-            f.fb.setdefault(obj.node, []).append((obj, p))
+            f.fb.append((obj, p))
 
     def _complete(self, k: int) -> bool:
         f = self.frames.get(k)
-        if f is None or f.done is None or f.release is None or f.state is None:
-            return False
-        if f.tape is None or f.truth is None or len(f.iq) < self.ctx.nodes:
-            return False
-        if k == 0 and self.geometry is None:
-            return False
-        want = f.release["feedback"]
-        if any(len(f.fb.get(m, [])) < want.count(m) for m in range(self.ctx.nodes)):
-            return False
-        return all(m in f.est for m in range(self.ctx.nodes) if m not in f.done["missing"])
+        return f is not None and f.emulated and f.done is not None
 
     def pump(self) -> None:
         while self._complete(self.next):
@@ -173,15 +163,13 @@ class BusRecorder:
         if k == 0:
             w._put(topics.GEOMETRY, t, self.geometry)
         w._put(topics.TAPE, t, f.tape)
-        inbox: list[Feedback] = []
-        for m in f.release["feedback"]:
-            msg, p = f.fb[m].pop(0)
-            inbox.append(msg)
-            w._put(topics.feedback(m), t, p)
+        inbox = [msg for msg, _ in f.fb]
+        for msg, p in f.fb:
+            w._put(topics.feedback(msg.node), t, p)
         blocks = [f.iq[m][0] for m in range(ctx.nodes)]
         for m in range(ctx.nodes):
             w._put(topics.iq(m), t, f.iq[m][1])
-        fused = sorted(m for m in f.est if m not in f.done["missing"])
+        fused = sorted(f.est)  # the CC sends only the estimates it fused
         present = [f.est[m][0] for m in fused]
         for m in fused:
             w._put(topics.estimate(m), t, f.est[m][1])
