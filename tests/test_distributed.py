@@ -7,6 +7,7 @@ none of the processes it started is left running.
 from __future__ import annotations
 
 import contextlib
+import json
 import os
 import signal
 import subprocess
@@ -94,10 +95,8 @@ def test_key_matching_like_zenoh():
     assert not key_matches("crn/r/cc/state", "crn/r/cc/state/x")
 
 
-def test_actor_loops_over_inproc_transport_match_run_trial(tmp_path):
-    policy = "h-etp"
-    a = _inproc_log(tmp_path / "a.mcap", policy)
-    info = _info(policy)
+def _run_inproc_loops(info, out: Path, cc_transport=None) -> None:
+    """Every loop in a thread of this process over the in-process transport."""
     ctx = bus_actors.RunContext.from_info(info)
     hub, errors = InprocHub(), []
 
@@ -112,16 +111,66 @@ def test_actor_loops_over_inproc_transport_match_run_trial(tmp_path):
         th.start()
         return th
 
-    with RunLogWriter(tmp_path / "b.mcap") as w:
+    with RunLogWriter(out) as w:
         w.start(info)
         threads = [start(run_recorder, hub.transport("recorder"), w, ctx)]
         threads.append(start(run_emulator, hub.transport("emulator"), ctx))
         threads += [start(run_node, hub.transport(f"n{m}"), ctx, m) for m in range(3)]
-        threads.append(start(run_coordinator, hub.transport("cc"), ctx))
+        cc = hub.transport("cc")
+        threads.append(
+            start(run_coordinator, cc if cc_transport is None else cc_transport(cc), ctx)
+        )
         for th in threads:
             th.join(120)
     assert not errors
+
+
+def test_actor_loops_over_inproc_transport_match_run_trial(tmp_path):
+    policy = "h-etp"
+    a = _inproc_log(tmp_path / "a.mcap", policy)
+    _run_inproc_loops(_info(policy), tmp_path / "b.mcap")
     assert first_difference(a, tmp_path / "b.mcap") is None
+
+
+def test_a_slow_recorder_holds_the_coordinator_back(tmp_path, monkeypatch):
+    """The CC releases no frame more than MAX_BACKLOG_FRAMES ahead of what the recorder
+    reported written, so a slow recorder bounds its queue instead of growing it."""
+    from crn_hil.io import bus_coordinator, bus_recorder
+
+    monkeypatch.setattr(bus_coordinator, "MAX_BACKLOG_FRAMES", 2)
+    monkeypatch.setattr(bus_recorder, "WRITTEN_EVERY", 1)
+    slow_write = bus_recorder.BusRecorder._write
+
+    def write(self, k, f):
+        time.sleep(0.03)
+        slow_write(self, k, f)
+
+    monkeypatch.setattr(bus_recorder.BusRecorder, "_write", write)
+    ahead: list[int] = []  # frame released - frames written, at each release
+
+    class Watch:
+        def __init__(self, t):
+            self.t, self.written = t, 0
+            self.sender_id = t.sender_id
+
+        def __getattr__(self, name):
+            return getattr(self.t, name)
+
+        def recv(self, timeout_s):
+            msg = self.t.recv(timeout_s)
+            if msg is not None and msg.key.endswith("/ctl/written"):
+                self.written = json.loads(msg.payload)["frames"]
+            return msg
+
+        def publish(self, key, payload):
+            if key.endswith("/ctl/release"):
+                ahead.append(bus_actors.bundle_header(payload)["frame"] - self.written)
+            self.t.publish(key, payload)
+
+    a = _inproc_log(tmp_path / "a.mcap", "random")
+    _run_inproc_loops(_info("random"), tmp_path / "b.mcap", Watch)
+    assert first_difference(a, tmp_path / "b.mcap") is None
+    assert len(ahead) == FRAMES and max(ahead) == 2  # held back (else it runs far ahead)
 
 
 def test_zenoh_config_is_loopback_and_quiet():

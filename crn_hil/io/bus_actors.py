@@ -51,6 +51,10 @@ DEFAULT_FRAME_TIMEOUT_S = 10.0
 DEFAULT_STARTUP_TIMEOUT_S = 60.0
 DEFAULT_DRAIN_TIMEOUT_S = 60.0
 BUS_METADATA_NAME = "crn-hil.bus"
+# the recorder reports its progress every WRITTEN_EVERY frames; the CC releases no frame
+# more than MAX_BACKLOG_FRAMES ahead of it (~260 kB of tape and IQ per frame queue there)
+WRITTEN_EVERY = 25
+MAX_BACKLOG_FRAMES = 200
 StopCheck = Callable[[], bool]
 
 
@@ -116,7 +120,7 @@ def fetch_run_info(t: Transport, run_id: str, timeout_s: float, stop: StopCheck 
             )
         if stop is not None and stop():
             raise TransportError("stopped while waiting for the run info")
-        time.sleep(0.1)
+        time.sleep(0.02)  # nobody serves it yet (the get came back empty at once)
 
 
 def recv(t: Transport, stop: StopCheck | None, timeout_s: float = POLL_S) -> BusMessage | None:

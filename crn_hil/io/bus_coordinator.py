@@ -15,6 +15,7 @@ from crn_hil.io.bus_actors import (
     DEFAULT_DRAIN_TIMEOUT_S,
     DEFAULT_FRAME_TIMEOUT_S,
     DEFAULT_STARTUP_TIMEOUT_S,
+    MAX_BACKLOG_FRAMES,
     POLL_S,
     Presence,
     RunContext,
@@ -61,7 +62,8 @@ def run_coordinator(
     for k in est_keys:
         t.subscribe(k)
     truth_key, ack_key, emitted_key = ctx.ctl("true_sinr"), ctx.ctl("ack"), ctx.ctl("emitted")
-    for key in (truth_key, ack_key, emitted_key):
+    written_key = ctx.ctl("written")
+    for key in (truth_key, ack_key, emitted_key, written_key):
         t.subscribe(key)
     rel_key, done_key = ctx.ctl("release"), ctx.ctl("frame_done")
     presence = Presence(t, ctx, "cc", watch_ready=True)
@@ -73,6 +75,7 @@ def run_coordinator(
     emitted: dict[int, list[int]] = {}
     report = CoordinatorReport()
     fused = [0]  # frames before this one are fused
+    written = [0]  # frames the recorder has written (as it last reported)
     emulator_wait_s = frame_timeout_s + EMULATOR_GRACE_S
 
     def handle(msg: BusMessage | None) -> None:
@@ -88,6 +91,8 @@ def run_coordinator(
         elif msg.key == truth_key:
             d = json.loads(msg.payload)
             truth[d["frame"]] = np.array(d["sinr"], dtype=float).reshape(d["shape"])
+        elif msg.key == written_key:
+            written[0] = int(json.loads(msg.payload)["frames"])
         elif msg.key == ack_key:
             report.acked = True
         else:
@@ -141,15 +146,15 @@ def run_coordinator(
         header["feedback"] = [m for m, _ in inbox_parts]
         t.publish(rel_key, bundle(header, [p for _, p in inbox_parts]))
 
-    def frame_done(k: int, got, state_b: bytes, missing: list[int], late: bool) -> None:
-        """Frame k's record for the recorder (and the hub's progress): its feedback, the
-        estimates fused (with their senders) and the state."""
-        names = [topics.feedback(m) for m, _ in inbox_parts]
+    def frame_done(k: int, fb, got, state_b: bytes, missing: list[int], late: bool) -> None:
+        """Frame k's record for the recorder (and the hub's progress): its feedback ``fb``,
+        the estimates fused (with their senders) and the state."""
+        names = [topics.feedback(m) for m, _ in fb]
         names += [topics.estimate(m) for m in sorted(got)] + [topics.STATE]
-        parts = [p for _, p in inbox_parts] + [got[m][1] for m in sorted(got)] + [state_b]
-        senders = [""] * len(inbox_parts) + [got[m][2] for m in sorted(got)] + [""]
+        parts = [p for _, p in fb] + [got[m][1] for m in sorted(got)] + [state_b]
+        senders = [""] * len(fb) + [got[m][2] for m in sorted(got)] + [""]
         header = {"frame": k, "missing": missing, "late": late, "topics": names}
-        header |= {"senders": senders, "feedback": [m for m, _ in inbox_parts]}
+        header |= {"senders": senders, "feedback": [m for m, _ in fb]}
         t.publish(done_key, bundle(header, parts))
 
     feedback = cc_half.reset(ctx.setup, keyed_rng(info.seed, f"policy-cc:{info.policy}"))
@@ -180,7 +185,6 @@ def run_coordinator(
             report.missing.setdefault(m, []).append(k)
         truth_next = wait_truth(k + 1) if cc_half.needs_truth and k + 1 < K else None
         state, feedback = cc.step(k, [got[m][0] for m in sorted(got)], truth_next)
-        state_b = codec.encode(state)
         late = False
         if realtime:
             due = t0 + (k + 1) * s.frame_s
@@ -188,10 +192,16 @@ def run_coordinator(
             report.late_frames += late
             while time.monotonic() < due:
                 time.sleep(min(due - time.monotonic(), POLL_S))
-        frame_done(k, got, state_b, missing, late)
-        report.frames = k + 1
-        if k + 1 < K:
+        fb = list(inbox_parts)
+        if k + 1 < K:  # the lockstep path first; the recorder's copy after it
+            if k + 1 - written[0] > MAX_BACKLOG_FRAMES:  # let a slow recorder catch up
+                behind = f"the recorder did not catch up from {k + 1 - written[0]} frames behind"
+                wait_for(
+                    lambda k=k: k + 1 - written[0] <= MAX_BACKLOG_FRAMES, behind, drain_timeout_s
+                )
             release(k + 1, feedback, state.next_gates)
+        frame_done(k, fb, got, codec.encode(state), missing, late)
+        report.frames = k + 1
     # drain: the recorder acknowledges once it has written (and finished) everything
     t.publish(ctx.ctl("eos"), js({"frames": K}))
     deadline = time.monotonic() + drain_timeout_s

@@ -26,6 +26,7 @@ from crn_hil.io import codec, topics, views
 from crn_hil.io.bus_actors import (
     BUS_METADATA_NAME,
     POLL_S,
+    WRITTEN_EVERY,
     Presence,
     RunContext,
     StopCheck,
@@ -243,7 +244,7 @@ def run_recorder(
     presence = Presence(t, ctx, "recorder")
     rec = BusRecorder(w, ctx, views_on, tee)
     presence.announce()
-    shut_key = ctx.ctl("shutdown")
+    shut_key, written_key, reported = ctx.ctl("shutdown"), ctx.ctl("written"), 0
     interrupted: str | None = "stopped before the end of the run"
     try:
         while not rec.done:
@@ -256,6 +257,9 @@ def run_recorder(
                     break
                 rec.on_message(msg)
                 rec.pump()
+                if rec.next >= reported + WRITTEN_EVERY:  # the CC keeps the backlog bounded
+                    reported = rec.next
+                    t.publish(written_key, js({"frames": reported}))
             elif presence.on(msg) == "cc" and msg.kind == "gone":
                 raise TransportError(
                     f"recorder: the coordinator left the run after frame {rec.next}"

@@ -195,6 +195,7 @@ def session_config(
         "transport/link/tx/queue/congestion_control/block/wait_before_close",
         str(BLOCK_WAIT_BEFORE_CLOSE_US),
     )
+    c.insert_json5("scouting/delay", "0")  # no multicast to wait for; readiness is our own
     if mode == "router":
         c.insert_json5("listen/endpoints", json.dumps([endpoint]))
         return c
@@ -204,7 +205,6 @@ def session_config(
         _check_endpoint(peer_listen)
         c.insert_json5("listen/endpoints", json.dumps([peer_listen]))
         c.insert_json5("connect/exit_on_failure", "true")
-        c.insert_json5("scouting/delay", "0")  # readiness is our own handshake (tokens)
     elif mode == "client":
         c.insert_json5("listen/endpoints", "[]")
     else:
