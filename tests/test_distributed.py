@@ -173,6 +173,25 @@ def test_a_slow_recorder_holds_the_coordinator_back(tmp_path, monkeypatch):
     assert len(ahead) == FRAMES and max(ahead) == 2  # held back (else it runs far ahead)
 
 
+def test_coordinator_names_the_processes_that_never_came_up():
+    ctx = bus_actors.RunContext.from_info(_info("random"))
+    hub, done = InprocHub(), threading.Event()
+    emu = threading.Thread(
+        target=lambda: pytest.raises(
+            TransportError, run_emulator, hub.transport("emu"), ctx, done.is_set
+        ),
+        daemon=True,
+    )
+    emu.start()
+    try:
+        with pytest.raises(TransportError, match="not up after 0.5 s") as err:
+            run_coordinator(hub.transport("cc"), ctx, startup_timeout_s=0.5)
+    finally:
+        done.set()
+        emu.join(10)
+    assert "node/0, node/1, node/2, recorder not up" in str(err.value)  # not the emulator
+
+
 def test_zenoh_config_is_loopback_and_quiet():
     import json
 

@@ -123,10 +123,16 @@ def run_coordinator(
     deadline = time.monotonic() + startup_timeout_s
     while not everyone_ready():
         if time.monotonic() > deadline:
-            late = sorted((workers - presence.ready) | (extra - presence.up))
+            down = sorted((workers | extra) - presence.up)
+            if down:
+                raise TransportError(
+                    f"coordinator: {', '.join(down)} not up after {startup_timeout_s:g} s; "
+                    f"start them with --run {ctx.run_id}"
+                )
             raise TransportError(
-                f"coordinator: {', '.join(late)} not up after {startup_timeout_s:g} s; "
-                f"start them with --run {ctx.run_id}"
+                f"coordinator: {', '.join(sorted(workers - presence.ready))} up but not ready "
+                f"after {startup_timeout_s:g} s (they do not see every process of the run: "
+                "with --peer-listen, can every peer reach the others' endpoints?)"
             )
         handle(recv(t, stop))
     t.publish(ctx.ctl("start"), js({"frames": K}))
