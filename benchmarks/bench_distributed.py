@@ -8,9 +8,10 @@ plus the hub in this process. Prints the wall time of the whole distributed reco
 (process start-up included), of the lockstep run alone (every process ready -> last frame
 fused) and of the in-process record of the same run, the ratio to real time (frames x
 frame time) and distributed / in-process; the CPU seconds each process used (read from
-/proc while it runs; the hub's is this process's, the in-process record excluded); and
-checks the two files hold the same bytes. ``--clients``: the workers are Zenoh clients
-whose every message goes through the hub, instead of peers with direct links.
+/proc while it runs; the hub's is this process's, the in-process record excluded), the
+machine's context switches per frame; and checks the two files hold the same bytes.
+``--clients``: the workers are Zenoh clients whose every message goes through the hub,
+instead of peers with direct links.
 ``--repeat N``: N distributed runs in a row; with the forkserver, runs after the first
 reuse its preloaded server, so their start-up lacks the ~0.8 s of imports a fresh
 ``crn-hil record`` pays.
@@ -34,6 +35,14 @@ from crn_hil.policies import resolve_params
 from crn_hil.scenario import Scenario
 
 _TICK = os.sysconf("SC_CLK_TCK")
+
+
+def _context_switches() -> int:
+    """Context switches of the whole machine since boot (/proc/stat ``ctxt``)."""
+    for line in Path("/proc/stat").read_text().splitlines():
+        if line.startswith("ctxt "):
+            return int(line.split()[1])
+    return 0
 
 
 def _cpu_s(pid: int) -> float | None:
@@ -108,12 +117,14 @@ def main() -> None:
         info = make_run_info(s, a.seed, a.policy, params, mode="distributed")
         for run in range(a.repeat):
             watch = None if a.no_cpu else CpuWatch()
+            cs0 = _context_switches()
             t0 = time.perf_counter()
             res = record_distributed(
                 info, dist, force=True, views_on=not a.no_views, start=a.start,
                 peers=not a.clients, on_started=None if watch is None else watch.started,
             )  # fmt: skip
             t_dist = time.perf_counter() - t0
+            switches = (_context_switches() - cs0) / max(res.frames, 1)
             cpu = {} if watch is None else watch.stop()
             same = first_difference(inproc, dist) is None
             size = dist.stat().st_size / 2**20
@@ -134,7 +145,8 @@ def main() -> None:
                 print(f"  {name:42s}: {t:7.2f} s  {k / t:7.1f} frames/s  {real_s / t:5.1f}x RT")
             print(
                 f"  start-up (processes started -> every process ready) {res.startup_s:.2f} s,"
-                f" drain (last frame -> recorder done) {res.drain_s:.2f} s"
+                f" drain (last frame -> recorder done) {res.drain_s:.2f} s; {switches:.0f} "
+                "context switches per frame (whole machine)"
             )
             print(
                 f"  distributed / in-process wall: total {t_dist / t_in:.2f}, run only "
