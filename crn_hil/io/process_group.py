@@ -5,9 +5,11 @@ that preloads the modules and never opens a Zenoh session), then opens the hub (
 router on ``tcp/127.0.0.1:<free port>`` unless ``listen`` names another address), then
 has the server fork the recorder, the emulator, M nodes and the coordinator; with
 ``start="subprocess"`` each is a fresh ``python -m crn_hil.cli <role>`` instead. The
-children connect as clients and retry until the hub is up. The coordinator starts frame 0
-when every liveliness token is up; the run ends when the recorder has acknowledged the
-drain and exited.
+children connect to the hub (retrying until it is up) as Zenoh peers, each listening on
+its own ``tcp/127.0.0.1:0``: the hub introduces them (gossip) and they link directly.
+The recorder runs at nice 10. The coordinator starts frame 0 when every process is ready
+(``bus_actors.Presence``); the run ends when the recorder has acknowledged the drain and
+exited.
 
 Faults: a node that dies is left out (the run continues; the recording's ``crn-hil.bus``
 metadata lists the frames without it); the recorder, the emulator or the coordinator
