@@ -11,8 +11,8 @@
    the ratio to the recording run's speed.
 3. For each of ``--rss-frames``: records that many frames (``--no-views``, same scenario),
    then replays it in a fresh interpreter and prints that process's peak RSS
-   (``ru_maxrss``) and its tape reader child's, beside a fresh interpreter that only
-   imports crn-hil.
+   (``ru_maxrss``) and, run on its own, the tape reader process's, beside a fresh
+   interpreter that only imports crn-hil.
 
 Wall-clock numbers depend on the machine and on what else runs on it.
 """
@@ -35,12 +35,19 @@ from crn_hil.io.replay_run import replay_recording
 from crn_hil.policies import resolve_params
 
 _RSS_CHILD = """
-import resource, sys, time
+import resource, subprocess, sys, time
+mode, path, policy = sys.argv[1:4]
+if mode == "pump":  # the tape reader alone, started from this small interpreter: a child's
+    # ru_maxrss counts the parent's pages it shares between fork and exec
+    t0 = time.perf_counter()
+    subprocess.run([sys.executable, "-m", "crn_hil.io.mcap_scan", path, "/env/tape"],
+                   check=True, stdout=subprocess.DEVNULL)
+    print(0, time.perf_counter() - t0, resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss, 0)
+    sys.exit(0)
 from crn_hil.engine import run_trial
 from crn_hil.io.mcap_log import open_run_log
 from crn_hil.io.replay_run import replay_recording
 t0 = time.perf_counter()
-mode, path, policy = sys.argv[1:4]
 n = 0
 if mode == "replay":
     [r] = replay_recording(path, policy)
@@ -50,8 +57,7 @@ elif mode == "simulate":  # the same run without any file: what the result lists
     r = run_trial(log.scenario, policy, log.info.seed)
     n = len(r.per_frame["regret"])
 wall = time.perf_counter() - t0
-kids = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
-print(n, wall, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss, kids)
+print(n, wall, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss, 0)
 """
 
 
@@ -150,7 +156,8 @@ def main() -> None:
             sc = scenario.with_frames(frames)
             t_rec = record(sc, args.policy, args.seed, p, views=False)
             size = p.stat().st_size / 1e6
-            got, t_rep, rss, rss_pump = rss_child("replay", str(p), args.policy)
+            got, t_rep, rss, _ = rss_child("replay", str(p), args.policy)
+            _, _, rss_pump, _ = rss_child("pump", str(p), args.policy)
             _, _, rss_sim, _ = rss_child("simulate", str(p), args.policy)
             print(
                 f"peak RSS, replay of {got:5d} frames ({size:7.1f} MB file, recorded in "
