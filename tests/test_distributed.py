@@ -164,7 +164,7 @@ def test_a_slow_recorder_holds_the_coordinator_back(tmp_path, monkeypatch):
 
         def publish(self, key, payload):
             if key.endswith("/ctl/release"):
-                ahead.append(bus_actors.bundle_header(payload)["frame"] - self.written)
+                ahead.append(json.loads(payload)["frame"] - self.written)
             self.t.publish(key, payload)
 
     a = _inproc_log(tmp_path / "a.mcap", "random")

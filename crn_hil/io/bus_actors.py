@@ -20,7 +20,13 @@ codec bytes):
 4. node m: IQ -> ``/node/{m}/estimate``.
 5. CC: every live node's estimate (or the timeout from ``ctl/emitted``; missing nodes are
    left out, and a node silent past the timeout is dropped for the rest of the run) ->
-   ``Coordinator.step`` -> ``/cc/state``, ``ctl/frame_done`` {frame, missing, late}.
+   ``Coordinator.step`` -> frame k+1's release (1.), then ``/cc/state`` and
+   ``ctl/frame_done`` {frame, missing, late, fused: the node ids whose estimates it fused,
+   feedback: frame k's inbox by node id}.
+
+The recorder subscribes to every recorded data key and writes a frame once it has all of
+it; ``frame_done`` tells it which estimates to record (one that came after the CC timed
+its node out is not) and the inbox order of the frame's feedback.
 
 Readiness (``Presence``): every process subscribes, then declares the liveliness token
 ``ctl/alive/<role>``; once it has seen the ``alive`` token of every process of the run it
@@ -175,26 +181,3 @@ class Presence:
                 self._check()
                 return role if prefix == self._alive else None
         return None
-
-
-def bundle(header: dict[str, Any], parts: list[bytes]) -> bytes:
-    """One control message that carries binary parts: the JSON header (plus the parts'
-    sizes), a newline, then the parts back to back. JSON has no raw newline in it."""
-    return js({**header, "sizes": [len(p) for p in parts]}) + b"\n" + b"".join(parts)
-
-
-def bundle_header(payload: bytes) -> dict[str, Any]:
-    return json.loads(payload[: payload.index(b"\n")])
-
-
-def unbundle(payload: bytes) -> tuple[dict[str, Any], list[bytes]]:
-    """The header and the parts of a ``bundle``."""
-    cut = payload.index(b"\n")
-    header = json.loads(payload[:cut])
-    parts, pos = [], cut + 1
-    for n in header["sizes"]:
-        parts.append(payload[pos : pos + n])
-        pos += n
-    if pos != len(payload):
-        raise TransportError(f"a bundle of {len(payload)} bytes has {len(payload) - pos} extra")
-    return header, parts

@@ -20,7 +20,6 @@ from crn_hil.io.bus_actors import (
     Presence,
     RunContext,
     StopCheck,
-    bundle,
     js,
     recv,
 )
@@ -66,6 +65,7 @@ def run_coordinator(
     for key in (truth_key, ack_key, emitted_key, written_key):
         t.subscribe(key)
     rel_key, done_key = ctx.ctl("release"), ctx.ctl("frame_done")
+    state_key = ctx.key(topics.STATE)
     presence = Presence(t, ctx, "cc", watch_ready=True)
     presence.announce()
     cc_half, _ = make_halves(info.policy, ctx.setup)
@@ -143,25 +143,23 @@ def run_coordinator(
         )
         return truth.pop(j)
 
-    inbox_parts: list[tuple[int, bytes]] = []  # the released frame's feedback, encoded
+    inbox_nodes: list[int] = []  # the released frame's feedback, by addressee, in order
 
     def release(k: int, feedback: list[Feedback], gates) -> None:
-        """Frame k's gates and inbox to the nodes and the emulator, in one message."""
-        inbox_parts[:] = [(f.node, codec.encode(f)) for f in feedback if f.frame == k]
-        header = {"frame": k, "gates": [int(g) for g in gates]}
-        header["feedback"] = [m for m, _ in inbox_parts]
-        t.publish(rel_key, bundle(header, [p for _, p in inbox_parts]))
+        """Frame k's feedback, each message on its node's key, then its gates and who got
+        feedback (so a node knows what to wait for) to the nodes and the emulator."""
+        inbox = [f for f in feedback if f.frame == k]
+        for f in inbox:
+            t.publish(ctx.key(topics.feedback(f.node)), codec.encode(f))
+        inbox_nodes[:] = [f.node for f in inbox]
+        header = {"frame": k, "gates": [int(g) for g in gates], "feedback": inbox_nodes}
+        t.publish(rel_key, js(header))
 
-    def frame_done(k: int, fb, got, state_b: bytes, missing: list[int], late: bool) -> None:
-        """Frame k's record for the recorder (and the hub's progress): its feedback ``fb``,
-        the estimates fused (with their senders) and the state."""
-        names = [topics.feedback(m) for m, _ in fb]
-        names += [topics.estimate(m) for m in sorted(got)] + [topics.STATE]
-        parts = [p for _, p in fb] + [got[m][1] for m in sorted(got)] + [state_b]
-        senders = [""] * len(fb) + [got[m][2] for m in sorted(got)] + [""]
-        header = {"frame": k, "missing": missing, "late": late, "topics": names}
-        header |= {"senders": senders, "feedback": [m for m, _ in fb]}
-        t.publish(done_key, bundle(header, parts))
+    def frame_done(k: int, fb: list[int], fused_nodes: list[int], missing, late: bool) -> None:
+        """Frame k is fused: for the recorder (which of the estimates it has to record, in
+        what order the frame's feedback was sent) and the hub's progress."""
+        header = {"frame": k, "missing": missing, "late": late, "fused": fused_nodes}
+        t.publish(done_key, js(header | {"feedback": fb}))
 
     feedback = cc_half.reset(ctx.setup, keyed_rng(info.seed, f"policy-cc:{info.policy}"))
     if cc_half.needs_truth:
@@ -191,6 +189,7 @@ def run_coordinator(
             report.missing.setdefault(m, []).append(k)
         truth_next = wait_truth(k + 1) if cc_half.needs_truth and k + 1 < K else None
         state, feedback = cc.step(k, [got[m][0] for m in sorted(got)], truth_next)
+        t.publish(state_key, codec.encode(state))
         late = False
         if realtime:
             due = t0 + (k + 1) * s.frame_s
@@ -198,7 +197,7 @@ def run_coordinator(
             report.late_frames += late
             while time.monotonic() < due:
                 time.sleep(min(due - time.monotonic(), POLL_S))
-        fb = list(inbox_parts)
+        fb = list(inbox_nodes)
         if k + 1 < K:  # the lockstep path first; the recorder's copy after it
             if k + 1 - written[0] > MAX_BACKLOG_FRAMES:  # let a slow recorder catch up
                 behind = f"the recorder did not catch up from {k + 1 - written[0]} frames behind"
@@ -206,7 +205,7 @@ def run_coordinator(
                     lambda k=k: k + 1 - written[0] <= MAX_BACKLOG_FRAMES, behind, drain_timeout_s
                 )
             release(k + 1, feedback, state.next_gates)
-        frame_done(k, fb, got, codec.encode(state), missing, late)
+        frame_done(k, fb, sorted(got), missing, late)
         report.frames = k + 1
     # drain: the recorder acknowledges once it has written (and finished) everything
     t.publish(ctx.ctl("eos"), js({"frames": K}))

@@ -14,8 +14,6 @@ from crn_hil.io.bus_actors import (
     Presence,
     RunContext,
     StopCheck,
-    bundle,
-    bundle_header,
     js,
     recv,
 )
@@ -47,7 +45,7 @@ def run_emulator(
     needs_truth = make_halves(info.policy, ctx.setup)[0].needs_truth
     presence.announce()
     iq_keys = [ctx.key(topics.iq(m)) for m in range(M)]
-    emitted_key, truth_key, rec_key = ctx.ctl("emitted"), ctx.ctl("true_sinr"), ctx.ctl("emulated")
+    emitted_key, truth_key = ctx.ctl("emitted"), ctx.ctl("true_sinr")
     sel: dict[int, dict[int, int]] = {}
     rel: dict[int, dict] = {}
     dead: set[int] = set()
@@ -69,7 +67,7 @@ def run_emulator(
                 d = json.loads(msg.payload)
                 sel.setdefault(d["frame"], {})[m] = int(d["channel"])
             elif msg.key == rel_key:
-                d = bundle_header(msg.payload)
+                d = json.loads(msg.payload)
                 rel[d["frame"]] = d
             elif msg.key == start_key:
                 if needs_truth:
@@ -98,17 +96,15 @@ def run_emulator(
             last = channels
             out = emu.step(k, channels, rel.pop(k)["gates"])
             sel.pop(k, None)
-            # the lockstep path first (IQ to the nodes, the oracle's truth to the CC); the
-            # recorder's copy of everything after it, in one message, while the nodes compute
-            iq = [codec.encode(block) for block in out.blocks]
-            for block, payload in zip(out.blocks, iq, strict=True):
-                t.publish(iq_keys[block.node], payload)
+            # the lockstep path first (IQ to the nodes and the recorder, the oracle's truth
+            # to the CC); the recorder-only topics after it, while the nodes compute
+            for block in out.blocks:
+                t.publish(iq_keys[block.node], codec.encode(block))
             if needs_truth and k + 1 < ctx.frames:
                 put_truth(k + 1)
             t.publish(emitted_key, js({"frame": k, "dropped": sorted(dead)}))
-            names = [topics.GEOMETRY] if k == 0 else []
-            parts = [codec.encode(ctx.geometry)] if k == 0 else []
-            names += [topics.TAPE, *(topics.iq(b.node) for b in out.blocks), topics.TRUTH]
-            parts += [codec.encode(out.tape), *iq, codec.encode(out.truth)]
-            t.publish(rec_key, bundle({"frame": k, "topics": names}, parts))
+            if k == 0:
+                t.publish(ctx.key(topics.GEOMETRY), codec.encode(ctx.geometry))
+            t.publish(ctx.key(topics.TAPE), codec.encode(out.tape))
+            t.publish(ctx.key(topics.TRUTH), codec.encode(out.truth))
             k, wait_since = k + 1, None

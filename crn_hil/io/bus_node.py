@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import json
+
 from crn_hil.errors import TransportError
 from crn_hil.io import codec, topics
-from crn_hil.io.bus_actors import Presence, RunContext, StopCheck, js, recv, unbundle
+from crn_hil.io.bus_actors import Presence, RunContext, StopCheck, js, recv
 from crn_hil.io.zenoh_bus import Transport
 from crn_hil.messages import Feedback, IQBlock
 from crn_hil.node import Node
@@ -17,8 +19,9 @@ def run_node(t: Transport, ctx: RunContext, m: int, stop: StopCheck | None = Non
     if not 0 <= m < ctx.nodes:
         raise TransportError(f"--id {m}: this run has nodes 0..{ctx.nodes - 1}")
     info = ctx.info
-    iq_key, rel_key, shut_key = ctx.key(topics.iq(m)), ctx.ctl("release"), ctx.ctl("shutdown")
-    for k in (iq_key, rel_key, shut_key):
+    fb_key, iq_key = ctx.key(topics.feedback(m)), ctx.key(topics.iq(m))
+    rel_key, shut_key = ctx.ctl("release"), ctx.ctl("shutdown")
+    for k in (fb_key, iq_key, rel_key, shut_key):
         t.subscribe(k)
     presence = Presence(t, ctx, f"node/{m}")
     _, node_factory = make_halves(info.policy, ctx.setup)
@@ -28,7 +31,8 @@ def run_node(t: Transport, ctx: RunContext, m: int, stop: StopCheck | None = Non
     presence.announce()
     sel_key = ctx.ctl(f"node/{m}/select")
     est_key = ctx.key(topics.estimate(m))
-    inbox: dict[int, list[Feedback]] = {}  # frame -> this node's feedback, from the release
+    fb: dict[int, list[Feedback]] = {}  # frame -> this node's feedback, as it arrived
+    expected: dict[int, int] = {}  # frame -> how many feedback messages the release announced
     iqs: dict[int, IQBlock] = {}
     k, selected = 0, False
     while True:
@@ -37,10 +41,12 @@ def run_node(t: Transport, ctx: RunContext, m: int, stop: StopCheck | None = Non
             if msg.key == iq_key:
                 b = codec.decode("crn_hil.IQBlock", msg.payload)
                 iqs[b.frame] = b
-            elif msg.key == rel_key:  # the frame's gates and every node's feedback
-                d, parts = unbundle(msg.payload)
-                mine = [p for n, p in zip(d["feedback"], parts, strict=True) if n == m]
-                inbox[d["frame"]] = [codec.decode("crn_hil.Feedback", p) for p in mine]
+            elif msg.key == fb_key:
+                f = codec.decode("crn_hil.Feedback", msg.payload)
+                fb.setdefault(f.frame, []).append(f)
+            elif msg.key == rel_key:  # the frame's gates and who gets feedback
+                d = json.loads(msg.payload)
+                expected[d["frame"]] = d["feedback"].count(m)
             elif msg.key == shut_key:
                 return k
             elif presence.on(msg) == "cc" and msg.kind == "gone":
@@ -49,9 +55,10 @@ def run_node(t: Transport, ctx: RunContext, m: int, stop: StopCheck | None = Non
                 raise TransportError(f"node {m}: the coordinator left the run at frame {k}")
         while k < ctx.frames:
             if not selected:
-                if k not in inbox:
+                if k not in expected or len(fb.get(k, [])) < expected[k]:
                     break
-                channel = node.select(k, inbox.pop(k))
+                del expected[k]
+                channel = node.select(k, fb.pop(k, []))
                 t.publish(sel_key, js({"frame": k, "channel": channel}))
                 selected = True
             else:

@@ -1,11 +1,11 @@
 """The recorder's process loop: serve the run info, record the run, finish the file, ack.
 
-The recorder gets two messages per frame, both bundles of codec bytes: ``ctl/emulated``
-from the emulator (the tape, every node's IQ, the truth; the geometry at frame 0) and
-``ctl/frame_done`` from the CC (the frame's feedback, the estimates it fused, each with
-the node process that sent it, and the fused state). ``BusRecorder`` writes them in
-``FrameLogger``'s order (the same bytes as the in-process record), plus the metrics and
-Foxglove views it computes itself (they never cross the bus).
+The recorder subscribes to every recorded key of the run (each node's IQ, estimate and
+feedback, the tape, truth, geometry and the CC's state), as its publishers put them, plus
+``ctl/frame_done`` from the CC (which estimates it fused, in what order it sent the frame's
+feedback). ``BusRecorder`` writes each frame in ``FrameLogger``'s order (the same bytes as
+the in-process record), plus the metrics and Foxglove views it computes itself (they never
+cross the bus).
 """
 
 from __future__ import annotations
@@ -32,7 +32,6 @@ from crn_hil.io.bus_actors import (
     StopCheck,
     js,
     recv,
-    unbundle,
 )
 from crn_hil.io.codec import FrameMetrics
 from crn_hil.io.mcap_log import RunLogWriter
@@ -50,9 +49,8 @@ class _Frame:
     state_b: bytes | None = None
     iq: dict[int, tuple[IQBlock, bytes]] = field(default_factory=dict)
     est: dict[int, tuple[NodeEstimate, bytes]] = field(default_factory=dict)
-    fb: list[tuple[Feedback, bytes]] = field(default_factory=list)  # in inbox order
-    emulated: bool = False
-    done: dict | None = None
+    fb: list[tuple[Feedback, bytes]] = field(default_factory=list)  # in arrival order
+    done: dict | None = None  # the CC's frame_done header
 
 
 def missing_estimate(frame: int, node: int, channel: int) -> NodeEstimate:
@@ -73,16 +71,23 @@ class RecorderReport:
     senders: dict[str, set[str]] = field(default_factory=dict)
 
 
+def data_topics(ctx: RunContext) -> list[str]:
+    """The run's recorded topics that cross the bus (the views are the recorder's own)."""
+    per_node = [f(m) for m in range(ctx.nodes) for f in (topics.iq, topics.estimate)]
+    per_node += [topics.feedback(m) for m in range(ctx.nodes)]
+    return [topics.GEOMETRY, topics.TAPE, topics.TRUTH, topics.STATE, *per_node]
+
+
 def recorded_keys(ctx: RunContext) -> list[str]:
-    """What the recorder subscribes to: the two per-frame bundles, the drain, shutdown."""
-    return [ctx.ctl(name) for name in ("emulated", "frame_done", "eos", "shutdown")]
+    """What the recorder subscribes to: every recorded key, frame_done, the drain, shutdown."""
+    ctl = [ctx.ctl(name) for name in ("frame_done", "eos", "shutdown")]
+    return [ctx.key(topic) for topic in data_topics(ctx)] + ctl
 
 
 class BusRecorder:
-    """Collects each frame's two bundles and writes the frame in the in-process order (the
+    """Collects each frame's messages and writes the frame in the in-process order (the
     same bytes as ``FrameLogger``), plus metrics and the Foxglove views. An estimate the CC
-    did not fuse (it came after the CC timed its node out) is not in the CC's bundle, so it
-    is not written."""
+    did not fuse (it came after the CC timed its node out) is not written."""
 
     def __init__(
         self,
@@ -98,35 +103,36 @@ class BusRecorder:
         self.eos: int | None = None
         self.report = RecorderReport()
         self.scalars = views.ScalarView(ctx.nodes)
-        self._keys = {ctx.ctl(n): n for n in ("emulated", "frame_done", "eos")}
+        self._keys = {ctx.ctl(n): n for n in ("frame_done", "eos")}
+        self._topics = {ctx.key(topic): topic for topic in data_topics(ctx)}
         self._schema: dict[str, str] = {}
 
     def _f(self, k: int) -> _Frame:
         return self.frames.setdefault(k, _Frame())
 
     def on_message(self, msg: BusMessage) -> None:
+        topic = self._topics.get(msg.key)
+        if topic is not None:
+            self._part(topic, msg.payload, msg.sender)
+            return
         name = self._keys.get(msg.key)
         if name == "eos":
             self.eos = int(json.loads(msg.payload)["frames"])
-        elif name is not None:
-            header, parts = unbundle(msg.payload)
-            f = self._f(header["frame"])
-            senders = header.get("senders") or [""] * len(parts)
-            for topic, p, sender in zip(header["topics"], parts, senders, strict=True):
-                self._part(f, topic, p, sender or msg.sender)
-            if name == "emulated":
-                f.emulated = True
-            else:
-                f.done = header
+        elif name == "frame_done":
+            header = json.loads(msg.payload)
+            self._f(header["frame"]).done = header
 
-    def _part(self, f: _Frame, topic: str, p: bytes, sender: str) -> None:
-        """One message of a bundle: ``p`` holds the codec bytes of ``topic``."""
+    def _part(self, topic: str, p: bytes, sender: str) -> None:
+        """One received message: ``p`` holds the codec bytes of ``topic``."""
         self.report.senders.setdefault(topic, set()).add(sender)
         if topic == topics.GEOMETRY:
             self.geometry = p
             return
         schema = self._schema.get(topic) or self._schema.setdefault(topic, topics.schema_of(topic))
         obj = codec.decode(schema, p)
+        if obj.frame < self.next:  # e.g. an estimate after its frame was fused and written
+            return
+        f = self._f(obj.frame)
         if topic == topics.TAPE:
             f.tape, f.tape_msg = p, obj
         elif topic == topics.TRUTH:
@@ -142,7 +148,19 @@ class BusRecorder:
 
     def _complete(self, k: int) -> bool:
         f = self.frames.get(k)
-        return f is not None and f.emulated and f.done is not None
+        if f is None or f.done is None or f.tape is None or f.truth is None or f.state is None:
+            return False
+        if len(f.iq) < self.ctx.nodes or (k == 0 and self.geometry is None):
+            return False
+        return all(m in f.est for m in f.done["fused"]) and len(f.fb) >= len(f.done["feedback"])
+
+    @staticmethod
+    def _inbox(f: _Frame) -> list[tuple[Feedback, bytes]]:
+        """The frame's feedback in the order the CC sent it (per node, arrival order)."""
+        by_node: dict[int, list[tuple[Feedback, bytes]]] = {}
+        for item in f.fb:
+            by_node.setdefault(item[0].node, []).append(item)
+        return [by_node[m].pop(0) for m in f.done["feedback"]]
 
     def pump(self) -> None:
         while self._complete(self.next):
@@ -164,13 +182,14 @@ class BusRecorder:
         if k == 0:
             w._put(topics.GEOMETRY, t, self.geometry)
         w._put(topics.TAPE, t, f.tape)
-        inbox = [msg for msg, _ in f.fb]
-        for msg, p in f.fb:
+        fb = self._inbox(f)
+        inbox = [msg for msg, _ in fb]
+        for msg, p in fb:
             w._put(topics.feedback(msg.node), t, p)
         blocks = [f.iq[m][0] for m in range(ctx.nodes)]
         for m in range(ctx.nodes):
             w._put(topics.iq(m), t, f.iq[m][1])
-        fused = sorted(f.est)  # the CC sends only the estimates it fused
+        fused = list(f.done["fused"])  # a late estimate the CC did not fuse is not recorded
         present = [f.est[m][0] for m in fused]
         for m in fused:
             w._put(topics.estimate(m), t, f.est[m][1])

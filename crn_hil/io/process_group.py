@@ -36,7 +36,7 @@ from pathlib import Path
 
 from crn_hil.errors import TransportError
 from crn_hil.io import codec, topics
-from crn_hil.io.bus_actors import BUS_METADATA_NAME, DEFAULT_FRAME_TIMEOUT_S, bundle_header
+from crn_hil.io.bus_actors import BUS_METADATA_NAME, DEFAULT_FRAME_TIMEOUT_S
 from crn_hil.io.codec import RunInfo
 from crn_hil.io.zenoh_bus import ZenohTransport, local_endpoint
 
@@ -298,7 +298,7 @@ def _supervise(group, hub, rec, info, pids, progress, on_started, t0: float) -> 
                 t_first = time.monotonic()
                 hub.unsubscribe(start_key)
             elif msg.key == done_key:
-                frames = bundle_header(msg.payload)["frame"] + 1
+                frames = json.loads(msg.payload)["frame"] + 1
                 t_last = time.monotonic()
                 if progress is not None:
                     progress(1)
