@@ -70,7 +70,7 @@ def run_coordinator(
     presence.announce()
     cc_half, _ = make_halves(info.policy, ctx.setup)
     dead: set[int] = set()
-    est: dict[int, dict[int, tuple[NodeEstimate, bytes, str]]] = {}  # + payload, sender
+    est: dict[int, dict[int, NodeEstimate]] = {}
     truth: dict[int, np.ndarray] = {}
     emitted: dict[int, list[int]] = {}
     report = CoordinatorReport()
@@ -84,7 +84,7 @@ def run_coordinator(
         if msg.key in est_keys:
             e = codec.decode("crn_hil.NodeEstimate", msg.payload)
             if e.frame >= fused[0]:  # one that comes after its frame was fused is dropped
-                est.setdefault(e.frame, {})[e.node] = (e, msg.payload, msg.sender)
+                est.setdefault(e.frame, {})[e.node] = e
         elif msg.key == emitted_key:
             d = json.loads(msg.payload)
             emitted[d["frame"]] = d["dropped"]
@@ -188,7 +188,7 @@ def run_coordinator(
         for m in missing:
             report.missing.setdefault(m, []).append(k)
         truth_next = wait_truth(k + 1) if cc_half.needs_truth and k + 1 < K else None
-        state, feedback = cc.step(k, [got[m][0] for m in sorted(got)], truth_next)
+        state, feedback = cc.step(k, [got[m] for m in sorted(got)], truth_next)
         t.publish(state_key, codec.encode(state))
         late = False
         if realtime:
