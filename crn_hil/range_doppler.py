@@ -7,6 +7,7 @@ processing lives in node_processing.py; this is an independent, simpler view of 
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from functools import lru_cache
 
 import numpy as np
@@ -28,18 +29,25 @@ def _constants(pulses: int, gate: int, pulse_samples: int) -> tuple[int, np.ndar
 
 def range_doppler_db(block: IQBlock, pulse_samples: int) -> np.ndarray:
     """(Doppler bins, range bins) power in dB, float32; Doppler zero in the middle row."""
-    y = dequantize(block.cube, block.cube_scale)  # (2, P, G)
-    _, p, g = y.shape
+    return range_doppler_db_many([block], pulse_samples)[0]
+
+
+def range_doppler_db_many(blocks: Sequence[IQBlock], pulse_samples: int) -> np.ndarray:
+    """``range_doppler_db`` of blocks with the same cube shape, (n, Doppler, range), in one
+    FFT call per stage (every stage acts along one block's own axes, so a block's map does
+    not depend on the others in the batch)."""
+    y = np.stack([dequantize(b.cube, b.cube_scale) for b in blocks])  # (n, 2, P, G)
+    _, _, p, g = y.shape
     nr, matched, window = _constants(p, g, pulse_samples)
     spec = sfft.fft(y, nr, axis=-1)
     spec *= matched
     comp = sfft.ifft(spec, axis=-1, overwrite_x=True)[..., :g]
     comp *= window
-    v = sfft.fft(comp, axis=1, overwrite_x=True).view(np.float32)  # (2, P, 2G)
+    v = sfft.fft(comp, axis=2, overwrite_x=True).view(np.float32)  # (n, 2, P, 2G)
     q = v * v
-    power = (q[0] + q[1]).reshape(p, g, 2).sum(axis=-1)  # |.|^2 summed over subarrays
+    power = (q[:, 0] + q[:, 1]).reshape(len(blocks), p, g, 2).sum(axis=-1)  # subarrays summed
     power += np.float32(1e-30)
-    return 10 * np.log10(np.fft.fftshift(power, axes=0))
+    return 10 * np.log10(np.fft.fftshift(power, axes=1))
 
 
 def normalise_db(db: np.ndarray, dynamic_range_db: float = 40.0) -> np.ndarray:

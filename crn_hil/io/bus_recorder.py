@@ -208,12 +208,9 @@ class BusRecorder:
             geo = ctx.geometry
             n = ctx.scenario.channels.count
             w._put(topics.SCENE, t, views.scene_update(t, geo, f.truth, f.state, present, n))
-            for b in blocks:
-                w._put(
-                    topics.range_doppler(b.node),
-                    t,
-                    views.range_doppler_image(t, b, ctx.scenario.pulse_samples),
-                )
+            images = views.range_doppler_images(t, blocks, ctx.scenario.pulse_samples)
+            for b, image in zip(blocks, images, strict=True):
+                w._put(topics.range_doppler(b.node), t, image)
             w._put(topics.SCALARS, t, self.scalars.encode(k, full, f.truth, metrics))
         for m in f.done["missing"]:
             self.report.missing.setdefault(m, []).append(k)

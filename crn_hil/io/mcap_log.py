@@ -340,12 +340,10 @@ class FrameLogger:
                     self.s.channels.count,
                 ),
             )
-            for block in rec.emulated.blocks:
-                w.write(
-                    topics.range_doppler(block.node),
-                    t,
-                    views.range_doppler_image(t, block, self.s.pulse_samples),
-                )
+            blocks = rec.emulated.blocks
+            images = views.range_doppler_images(t, blocks, self.s.pulse_samples)
+            for block, image in zip(blocks, images, strict=True):
+                w.write(topics.range_doppler(block.node), t, image)
             w.write(
                 topics.SCALARS,
                 t,

@@ -32,7 +32,7 @@ from foxglove.messages import (
 from crn_hil.emulator import FrameTruth
 from crn_hil.geometry import Geometry
 from crn_hil.messages import IQBlock, NodeEstimate, TrackState
-from crn_hil.range_doppler import normalise_db, range_doppler_db
+from crn_hil.range_doppler import normalise_db, range_doppler_db_many
 
 FRAME_ID = "world"
 _IDENTITY = Quaternion(x=0, y=0, z=0, w=1)
@@ -122,20 +122,27 @@ def scene_update(
     return SceneUpdate(entities=entities).encode()
 
 
-def range_doppler_image(t_ns: int, block: IQBlock, pulse_samples: int) -> bytes:
-    """32FC1 image: rows = Doppler bins (zero Doppler in the middle), columns = range gate
-    samples from ``gate_start``; 40 dB below the peak = black, the peak = white."""
-    img = normalise_db(range_doppler_db(block, pulse_samples))
-    h, w = img.shape
-    return RawImage(
-        timestamp=_ts(t_ns),
-        frame_id=f"node{block.node}",
-        width=w,
-        height=h,
-        encoding="32FC1",
-        step=w * 4,
-        data=np.ascontiguousarray(img, dtype="<f4").tobytes(),
-    ).encode()
+def range_doppler_images(t_ns: int, blocks: list[IQBlock], pulse_samples: int) -> list[bytes]:
+    """One 32FC1 image per block: rows = Doppler bins (zero Doppler in the middle), columns
+    = range gate samples from ``gate_start``; 40 dB below the peak = black, the peak = white.
+    The maps of all blocks are computed in one batched call."""
+    maps = range_doppler_db_many(blocks, pulse_samples)
+    out = []
+    for block, db in zip(blocks, maps, strict=True):
+        img = normalise_db(db)
+        h, w = img.shape
+        out.append(
+            RawImage(
+                timestamp=_ts(t_ns),
+                frame_id=f"node{block.node}",
+                width=w,
+                height=h,
+                encoding="32FC1",
+                step=w * 4,
+                data=np.ascontiguousarray(img, dtype="<f4").tobytes(),
+            ).encode()
+        )
+    return out
 
 
 def _db(x: float) -> float:
