@@ -10,16 +10,13 @@ cross the bus).
 
 from __future__ import annotations
 
-import contextlib
 import json
 import math
-import signal
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
-from crn_hil.emulator import EmulatorOutput
 from crn_hil.engine import frame_metrics
 from crn_hil.errors import TransportError
 from crn_hil.io import codec, topics, views
@@ -42,7 +39,6 @@ from crn_hil.messages import Feedback, IQBlock, NodeEstimate
 @dataclass
 class _Frame:
     tape: bytes | None = None
-    tape_msg: Any = None
     truth: Any = None
     truth_b: bytes | None = None
     state: Any = None
@@ -134,7 +130,7 @@ class BusRecorder:
             return
         f = self._f(obj.frame)
         if topic == topics.TAPE:
-            f.tape, f.tape_msg = p, obj
+            f.tape = p
         elif topic == topics.TRUTH:
             f.truth, f.truth_b = obj, p
         elif topic == topics.STATE:
@@ -199,9 +195,8 @@ class BusRecorder:
             f.est[m][0] if m in fused else missing_estimate(k, m, blocks[m].channel)
             for m in range(ctx.nodes)
         ]
-        emulated = EmulatorOutput(blocks, f.tape_msg, f.truth)
         counted = sum(msg.value_count for msg in inbox if msg.counted)
-        metrics = frame_metrics(f.truth.sinr, emulated, full, f.state, counted)
+        metrics = frame_metrics(f.truth, full, f.state, counted)
         metrics["channels"] = [b.channel for b in blocks]
         w._put(topics.METRICS, t, codec.encode(FrameMetrics(k, metrics)))
         if self.views_on:
@@ -227,17 +222,6 @@ class BusRecorder:
             "senders": js({k: sorted(v) for k, v in sorted(r.senders.items())}).decode(),
             "interrupted": interrupted or "",
         }
-
-
-@contextlib.contextmanager
-def signals_deferred():
-    """Hold SIGTERM and SIGINT until the block is done (they are delivered afterwards)."""
-    held = {signal.SIGTERM, signal.SIGINT}
-    old = signal.pthread_sigmask(signal.SIG_BLOCK, held)
-    try:
-        yield
-    finally:
-        signal.pthread_sigmask(signal.SIG_SETMASK, old)
 
 
 def run_recorder(
@@ -284,9 +268,8 @@ def run_recorder(
             interrupted = None
     finally:
         if not w.finished:
-            with signals_deferred():  # a second SIGTERM/Ctrl-C must not cut the footer
-                w.add_metadata(BUS_METADATA_NAME, rec.metadata(interrupted))
-                w.finish()
+            w.add_metadata(BUS_METADATA_NAME, rec.metadata(interrupted))
+            w.finish()
     rec.report.messages = w.messages
     rec.report.complete = interrupted is None
     if interrupted is None:

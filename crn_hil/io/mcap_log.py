@@ -14,7 +14,9 @@ parses bytes only; nothing is unpickled or evaluated.
 
 from __future__ import annotations
 
+import contextlib
 import json
+import signal
 import struct
 from collections.abc import Iterable, Iterator
 from contextlib import closing
@@ -52,6 +54,17 @@ _COMPRESSION = {
     "lz4": CompressionType.LZ4,
     "none": CompressionType.NONE,
 }
+
+
+@contextlib.contextmanager
+def signals_deferred():
+    """Hold SIGTERM and SIGINT until the block is done (they are delivered afterwards)."""
+    held = {signal.SIGTERM, signal.SIGINT}
+    old = signal.pthread_sigmask(signal.SIG_BLOCK, held)
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, old)
 
 
 def utc_now() -> str:
@@ -242,7 +255,8 @@ class RunLogWriter:
 
     def finish(self) -> None:
         if self._w is not None and not self.finished:
-            self._w.finish()
+            with signals_deferred():  # a second SIGTERM/Ctrl-C must not cut the footer
+                self._w.finish()
             self.finished = True
         if self._fp is not None:
             self._fp.close()
@@ -276,7 +290,11 @@ class RunLogWriter:
         if self._w is None or self.finished:
             raise RecordingError("RunLogWriter.write before start() or after finish()")
         cid = self._channel(topic)
-        self._w.add_message(cid, log_time=log_time_ns, data=payload, publish_time=log_time_ns)
+        # A SIGTERM/Ctrl-C handler that raises must not land inside the writer: between
+        # counting a message and storing it, or between closing a chunk and writing it, it
+        # left footers whose statistics counted messages the file did not hold.
+        with signals_deferred():
+            self._w.add_message(cid, log_time=log_time_ns, data=payload, publish_time=log_time_ns)
         self.messages += 1
         self.payload_bytes += len(payload)
 
@@ -287,12 +305,14 @@ class RunLogWriter:
         """An extra MCAP metadata record (e.g. the distributed run's bus report)."""
         if self._w is None or self.finished:
             raise RecordingError("RunLogWriter.add_metadata before start() or after finish()")
-        self._w.add_metadata(name, dict(data))
+        with signals_deferred():
+            self._w.add_metadata(name, dict(data))
 
     def flush(self) -> None:
         """Close the chunk in progress and hand it to the OS."""
         if self._w is not None and not self.finished:
-            self._w.flush()
+            with signals_deferred():
+                self._w.flush()
 
     @property
     def bytes_written(self) -> int:
