@@ -110,7 +110,7 @@ def measure_roc(
     all_h0: list[np.ndarray] = []
     results = []
     for name, m, n, scale, is_ref in cases_in:
-        proc = NodeProcessor(scenario, m)
+        proc = NodeProcessor(scenario)
         cap = _Capture(proc)
         lam = scenario.wavelength_m(n)
         h1_stat, h0_cells, detected_h1, detected_h0, sinrs = [], [], 0, 0, []

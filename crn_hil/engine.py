@@ -16,7 +16,7 @@ import numpy as np
 
 from crn_hil.convergence import convergence_frame
 from crn_hil.coordinator import Coordinator
-from crn_hil.emulator import Emulator, EmulatorOutput
+from crn_hil.emulator import Emulator, EmulatorOutput, FrameTruth
 from crn_hil.errors import PolicyError
 from crn_hil.geometry import Geometry, make_geometry
 from crn_hil.interference import InterferenceSource, SynthesizedInterference
@@ -91,15 +91,13 @@ def policy_setup(
 
 
 def frame_metrics(
-    record_sinr: np.ndarray,
-    emulated: EmulatorOutput,
+    truth: FrameTruth,
     estimates: list[NodeEstimate],
     state: TrackState,
     feedback_values: int,
 ) -> dict[str, Any]:
-    truth = emulated.truth
-    opt = best_matching(record_sinr)
-    u_star = utility(record_sinr, opt)
+    opt = best_matching(truth.sinr)
+    u_star = utility(truth.sinr, opt)
     u = float(np.sum(truth.chosen_sinr))
     err = float(np.hypot(*(np.array(state.position_m) - truth.target_m)))
 
@@ -170,7 +168,7 @@ def run_trial(
         state, feedback = cc.step(k, estimates, truth_next)
         gates = state.next_gates
         counted = sum(msg.value_count for msg in inbox if msg.counted)
-        metrics = frame_metrics(emulated.truth.sinr, emulated, estimates, state, counted)
+        metrics = frame_metrics(emulated.truth, estimates, state, counted)
         metrics["channels"] = list(channels)
         result.append(metrics)
         if observer is not None:

@@ -15,7 +15,7 @@ class Node:
 
     def __init__(self, scenario: Scenario, node: int, policy: NodeHalf):
         self.id = node
-        self.processor = NodeProcessor(scenario, node)
+        self.processor = NodeProcessor(scenario)
         self.policy = policy
 
     def select(self, frame: int, inbox: Sequence[Feedback]) -> int:

@@ -108,11 +108,11 @@ ECHO_RESIDUAL = 1e-3  # echo-power fraction the echo fit may leave in the noise 
 
 
 class NodeProcessor:
-    """Per-frame processing of one node's IQ block; stateless apart from cached constants."""
+    """Per-frame processing of IQ blocks (of any node: it depends only on the scenario);
+    stateless apart from cached constants and work buffers."""
 
-    def __init__(self, scenario: Scenario, node: int):
+    def __init__(self, scenario: Scenario):
         self.s = scenario
-        self.node = node
         r, det = scenario.radar, scenario.detection
         self.P, self.G, self.L = r.dwell_pulses, r.gate_samples, scenario.pulse_samples
         self.nr = int(2 ** np.ceil(np.log2(self.G + self.L)))

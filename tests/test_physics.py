@@ -84,7 +84,7 @@ def test_range_unbiased_at_fractional_delays(quick):
     band-limited tails (the ML is normalised by the in-gate energy)."""
     s = quick
     r = s.radar
-    proc = NodeProcessor(s, 0)
+    proc = NodeProcessor(s)
     nfft = int(2 ** np.ceil(np.log2(2 * r.gate_samples)))
     rng = np.random.default_rng(0)
     errs = []
@@ -100,27 +100,37 @@ def test_range_unbiased_at_fractional_delays(quick):
     assert np.max(np.abs(errs)) < 1e-3  # cells; the unnormalised ML was off by ~2.6e-3
 
 
+def _emulator_and_gates(s, seed):
+    """An emulator on synthesised interference, and the CC's gates for frame k placed
+    from the true ranges (a perfect track)."""
+    geo = make_geometry(s, seed)
+    emu = Emulator(s, seed, geo, SynthesizedInterference(s, seed, geo))
+    cc = Coordinator.__new__(Coordinator)  # gates_from_ranges needs only the scenario
+    cc.s = s
+
+    def gates_at(k: int) -> list[int]:
+        return list(cc.gates_from_ranges(geo.ranges_m((k + 0.5) * s.frame_s)))
+
+    return emu, gates_at
+
+
 def test_collision_flagged_and_true_sinr_drops(quick):
     """Nodes 0 and 1 share channel 0: the other's pulses (direct path at a random offset per
     pulse, plus their clutter-scattered floor over the whole PRI) drop the true SINR by more
     than 10 dB in every shared frame and both nodes flag it; node 2, alone, never flags."""
     s = quick
-    seed = 5
-    geo = make_geometry(s, seed)
-    emu = Emulator(s, seed, geo, SynthesizedInterference(s, seed, geo))
-    cc = Coordinator.__new__(Coordinator)
-    cc.s = s
-    procs = [NodeProcessor(s, m) for m in range(3)]
+    emu, gates_at = _emulator_and_gates(s, seed=5)
+    proc = NodeProcessor(s)
     for k in range(12):
-        gates = cc.gates_from_ranges(geo.ranges_m((k + 0.5) * s.frame_s))
+        gates = gates_at(k)
         out = emu.step(k, [0, 0, 1], gates)
         assert out.truth.collided.tolist() == [True, True, False]
         drop_db = 10 * np.log10(out.truth.sinr[:2, 0] / out.truth.chosen_sinr[:2])
-        flags = [procs[m].process(out.blocks[m]).collided for m in range(3)]
+        flags = [proc.process(out.blocks[m]).collided for m in range(3)]
         assert flags == [True, True, False]
         assert np.all(drop_db > 10.0), drop_db
         clean = emu.step(k, [0, 1, 2], gates)
-        assert not any(procs[m].process(clean.blocks[m]).collided for m in range(3))
+        assert not any(proc.process(clean.blocks[m]).collided for m in range(3))
 
 
 def test_batched_processing_is_bit_identical_to_one_block_at_a_time(quick):
@@ -128,15 +138,11 @@ def test_batched_processing_is_bit_identical_to_one_block_at_a_time(quick):
     one block at a time: both must give identical estimates, whatever the batch holds
     (detections, collisions, a gate away from the target with nothing in it)."""
     s = quick
-    seed = 9
-    geo = make_geometry(s, seed)
-    emu = Emulator(s, seed, geo, SynthesizedInterference(s, seed, geo))
-    cc = Coordinator.__new__(Coordinator)
-    cc.s = s
-    proc = NodeProcessor(s, 0)
+    emu, gates_at = _emulator_and_gates(s, seed=9)
+    proc = NodeProcessor(s)
     blocks = []
     for k in range(6):
-        gates = list(cc.gates_from_ranges(geo.ranges_m((k + 0.5) * s.frame_s)))
+        gates = gates_at(k)
         blocks += emu.step(k, [0, 0, 1], gates).blocks  # nodes 0 and 1 collide
         gates[2] = 0 if gates[2] > s.pri_samples // 2 else s.pri_samples - s.radar.gate_samples
         blocks += emu.step(k, [1, 2, 0], gates).blocks  # node 2's gate misses the target
