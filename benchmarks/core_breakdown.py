@@ -1,0 +1,67 @@
+"""Where one in-process trial's time goes: wall time per frame of each stage of the engine.
+
+    python benchmarks/core_breakdown.py [--policy h-etp] [--seed 1] [--scenario paper]
+
+Wraps (for this process only) the emulator's step, the interference source, the batched
+node DSP, the nodes' channel choice, the CC's step (EKF + policy) and the metrics with
+timers, runs one trial and prints seconds and ms per frame per stage; "other" is the rest
+of the engine loop. The timers add a few microseconds per call.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from collections import defaultdict
+
+import crn_hil.engine as engine
+from crn_hil.coordinator import Coordinator
+from crn_hil.emulator import Emulator
+from crn_hil.interference import SynthesizedInterference
+from crn_hil.node import Node
+from crn_hil.scenario import load_scenario
+
+SPENT: dict[str, float] = defaultdict(float)
+
+
+def _timed(owner, name: str, label: str) -> None:
+    inner = getattr(owner, name)
+
+    def wrapper(*args, **kwargs):
+        t0 = time.perf_counter()
+        try:
+            return inner(*args, **kwargs)
+        finally:
+            SPENT[label] += time.perf_counter() - t0
+
+    setattr(owner, name, wrapper)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--scenario", default="paper")
+    ap.add_argument("--policy", default="h-etp")
+    ap.add_argument("--seed", type=int, default=1)
+    args = ap.parse_args()
+    scenario = load_scenario(args.scenario)
+    _timed(SynthesizedInterference, "frame", "interference tape (synthesis)")
+    _timed(Emulator, "step", "emulator step (incl. the tape when not yet drawn)")
+    _timed(engine, "process_all", "node DSP, 5 nodes batched")
+    _timed(Node, "select", "node channel choice")
+    _timed(Coordinator, "step", "CC step (EKF + policy)")
+    _timed(engine, "frame_metrics", "metrics")
+    t0 = time.perf_counter()
+    engine.run_trial(scenario, args.policy, seed=args.seed)
+    total = time.perf_counter() - t0
+    frames = scenario.run.frames
+    print(f"scenario {scenario.name}, policy {args.policy}, seed {args.seed}, {frames} frames")
+    print(f"{'total':52s} {total:7.3f} s {1e3 * total / frames:7.3f} ms/frame")
+    for label, s in SPENT.items():
+        print(f"{label:52s} {s:7.3f} s {1e3 * s / frames:7.3f} ms/frame")
+    other = total - sum(v for k, v in SPENT.items() if not k.startswith("interference"))
+    label = "other (engine loop; the oracle's look-ahead tape)"
+    print(f"{label:52s} {other:7.3f} s {1e3 * other / frames:7.3f} ms/frame")
+
+
+if __name__ == "__main__":
+    main()
