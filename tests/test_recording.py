@@ -337,3 +337,41 @@ def test_layout_refers_to_recorded_topics_and_fields(quick_run):
         assert topics.spec_of(topic) and (topic in recorded), topic
     for field in re.findall(r"/viz/scalars\.([a-z_]+)", text):
         assert field in scalars, field
+
+
+def test_a_signal_inside_the_writer_is_held_until_the_message_is_stored(tmp_path, monkeypatch):
+    """The bus processes' SIGTERM handler raises KeyboardInterrupt. mcap's writer counts a
+    message in its statistics before it stores it; a signal landing in between used to
+    leave a footer counting a message the file lacked. RunLogWriter holds the signal until
+    the write is done, so the file stays consistent."""
+    from mcap import _chunk_builder
+
+    scenario = load_scenario("quick")
+    info = make_run_info(scenario, 1, "random", resolve_params("random", None))
+    store = _chunk_builder.ChunkBuilder.add_message
+    calls = []
+
+    def signal_first(self, message):  # between counting and storing
+        calls.append(message)
+        if len(calls) == 3:
+            os.kill(os.getpid(), signal.SIGTERM)
+        return store(self, message)
+
+    def interrupt(*_):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(_chunk_builder.ChunkBuilder, "add_message", signal_first)
+    old = signal.signal(signal.SIGTERM, interrupt)
+    path = tmp_path / "sig.mcap"
+    try:
+        with RunLogWriter(path) as w:
+            w.start(info)
+            with pytest.raises(KeyboardInterrupt):
+                for k in range(5):
+                    w.write(topics.STATE, k, b"")
+    finally:
+        signal.signal(signal.SIGTERM, old)
+    log = open_run_log(path)
+    integ = log.scan()
+    assert integ.complete, integ.error
+    assert log.topic_stats[topics.STATE].messages == 3  # the one interrupted was stored
