@@ -17,6 +17,7 @@ from pathlib import Path
 
 import pytest
 from foxglove_ws import advertised_topics
+from log_events import recorded_events
 from proc_scan import descendants, tcp_sockets, unix_sockets
 
 from crn_hil.errors import TransportError
@@ -232,9 +233,11 @@ def test_distributed_record_is_the_inprocess_record(tmp_path, policy):
     b = tmp_path / "zenoh.mcap"
     res = record_distributed(_info(policy, frames), b)
     assert res.frames == frames and res.endpoint.startswith("unixsock-stream//")
-    assert first_difference(a, b) is None
+    assert first_difference(a, b) is None  # the events and views included
     log = open_run_log(b)
     assert log.info.mode == "distributed" and log.scan().complete
+    layout = open_run_log(a).metadata_record("foxglove.layout")
+    assert layout is not None and log.metadata_record("foxglove.layout") == layout
     if policy in ("c-etp", "h-etp"):  # per-frame feedback after the commit went over the bus
         late = [
             m
@@ -358,6 +361,10 @@ def test_node_lost_mid_run_the_run_continues_without_it(tmp_path, sig):
     assert list(missing) == ["1"]
     lost = missing["1"]
     assert lost == list(range(lost[0], frames)) and lost[0] >= 10
+    timed_out = [(e.name, e.message) for e in recorded_events(out) if "timed out" in e.message]
+    assert timed_out == [
+        ("node/1", f"frame {lost[0]}: timed out, the CC went on without its estimate")
+    ]
     st = log.topic_stats
     assert st[topics.estimate(1)].messages == lost[0]
     assert st[topics.estimate(0)].messages == st[topics.estimate(2)].messages == frames

@@ -1,6 +1,8 @@
 """Foxglove's own TypeScript reader (@mcap/core under Node) reads a crn-hil recording:
 every message of every channel decodes with its schema, every foxglove.* message validates
-against @foxglove/schemas, and the counts agree with the Python reader."""
+against @foxglove/schemas, and the counts agree with the Python reader; the layout record
+decodes and every path its panels name resolves; the events decode as Python reads them;
+the log times are on the Unix epoch."""
 
 from __future__ import annotations
 
@@ -11,8 +13,11 @@ from pathlib import Path
 
 import pytest
 from click.testing import CliRunner
+from log_events import recorded_events
 
 from crn_hil.cli.main import cli
+from crn_hil.io.log import layout, topics
+from crn_hil.io.log.events import INFO, WARNING
 from crn_hil.io.log.reader import open_run_log
 
 JS_DIR = Path(__file__).parent / "js"
@@ -73,3 +78,58 @@ def test_foxglove_reader_decodes_and_validates_everything(node_js, tmp_path):
     code, report = _validate(node_js, cut)
     assert code == 1 and report["mode"] == "stream" and report["truncated"]
     assert report["total"] == open_run_log(cut).scan().messages
+
+
+def _record(out, *extra):
+    res = CliRunner().invoke(
+        cli,
+        ["record", "--inproc", "--scenario", "quick", "--frames", "40", "--policy", "h-etp",
+         "--seed", "1", "--out", str(out), "--quiet", *extra],
+    )  # fmt: skip
+    assert res.exit_code == 0, res.output
+    return out
+
+
+def test_foxglove_reader_decodes_the_layout_the_events_and_epoch_times(node_js, tmp_path):
+    out = _record(tmp_path / "events.mcap", "--start-time", "2025-06-01T12:00:00Z")
+    code, report = _validate(node_js, out)
+    assert report["failures"] == [] and code == 0
+    assert report["metadata"] == ["crn-hil.run", "foxglove.layout"]
+
+    lay = report["layout"]  # as @mcap/core read the record: key "", foxglove-sdk's JSON
+    assert lay["keys"] == [""] and lay["version"] == 1
+    assert lay["panels"] == ["ThreeDee", "Image", *["Plot"] * 5, "StateTransitions", "Log"]
+    assert {topics.EVENTS, f"{topics.SCALARS}.node_state[2]", topics.SCENE} <= set(lay["paths"])
+
+    events = [(int(e["log_time"]), e["level"], e["name"], e["message"]) for e in report["events"]]
+    ours = [(e.log_time, e.level, e.name, e.message) for e in recorded_events(out)]
+    assert events == ours and all(e.stamp_ns == e.log_time for e in recorded_events(out))
+    scenario = open_run_log(out).scenario
+    commits = [e for e in events if e[2] == "cc"]
+    assert len(commits) == 1 and commits[0][1] == INFO and "commit to the matching" in commits[0][3]
+    k = int(commits[0][3].split()[1].rstrip(":"))
+    assert commits[0][0] == topics.log_time_ns(scenario, k)
+    assert any(e[1] == WARNING and "missed detection" in e[3] for e in events)
+
+    assert report["topics"][topics.EVENTS]["schema"] == "foxglove.Log"
+    first, last = int(report["first_log_time"]), int(report["last_log_time"])
+    assert first == 1_748_779_200_026_214_400  # 2025-06-01T12:00:00Z + half a frame, in ns
+    assert last == topics.log_time_ns(scenario, 39)
+
+
+def test_foxglove_reader_refuses_a_layout_path_that_does_not_resolve(
+    node_js, tmp_path, monkeypatch
+):
+    good = layout.layout_metadata
+
+    def broken(nodes):
+        md = good(nodes)
+        return {"": md[""].replace("node_state[0]", "no_such_field[0]")}
+
+    monkeypatch.setattr(layout, "layout_metadata", broken)
+    out = _record(tmp_path / "broken.mcap")
+    code, report = _validate(node_js, out)
+    assert code == 1
+    assert report["failures"] == [
+        "foxglove.layout: /viz/scalars.no_such_field[0] does not resolve on a /viz/scalars message"
+    ]

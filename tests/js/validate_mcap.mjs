@@ -350,7 +350,7 @@ async function main() {
     for (const f of failures) console.log(`FAIL ${f}`);
     console.log(failures.length ? `INVALID (${failures.length} failures)` : "OK");
   }
-  process.exit(failures.length ? 1 : 0);
+  process.exitCode = failures.length ? 1 : 0; // not exit(): a pipe gets all of stdout first
 }
 
 main().catch((e) => {
