@@ -51,24 +51,25 @@ def test_a_quiet_frame_has_no_events_and_every_node_detected():
     assert events == [] and states == [["detected"] * 3]
 
 
-def test_the_commit_is_the_first_list_of_one_matching_and_comes_once():
+def test_the_commit_is_the_frame_of_the_commit_notice_and_names_the_matching_once():
     lists = {
         3: [Feedback(3, m, "etc-list", (float(m), float(m + 1))) for m in range(2)],
         6: [Feedback(6, m, "etc-list", (float(c),)) for m, c in enumerate((4, 2))],
         7: [Feedback(7, m, "channel-metric", (1.0, 2.0)) for m in range(2)],
         9: [Feedback(9, m, "etc-list", (float(m),)) for m in range(2)],
     }
-    events, _ = _run([_frame(k, [0, 1]) for k in range(10)], feedback=lists)
+    flags = {k: {"commit": k in (6, 9)} for k in range(10)}  # a second notice is no event
+    events, _ = _run([_frame(k, [0, 1]) for k in range(10)], feedback=lists, metrics=flags)
     commit = "frame 6: commit to the matching (4, 2): the exploration ends"
     assert events == [(6, INFO, "cc", commit)]
+    unflagged, _ = _run([_frame(k, [0, 1]) for k in range(10)], feedback=lists)
+    assert unflagged == []  # a list of one matching alone is not the commit: the notice is
 
 
-def test_the_commit_from_the_metrics_when_they_state_it():
+def test_a_commit_without_a_list_in_its_frame_names_no_matching():
     frames = [_frame(k, [0, 1]) for k in range(5)]
-    by_flag, _ = _run(frames, metrics={k: {"commit": k == 2} for k in range(5)})
-    by_frame, _ = _run(frames, metrics={k: {"commit_frame": 3} for k in range(5)})
-    assert [(k, name) for k, _, name, _ in by_flag] == [(2, "cc")]
-    assert [(k, name) for k, _, name, _ in by_frame] == [(3, "cc")]
+    events, _ = _run(frames, metrics={k: {"commit": k == 2} for k in range(5)})
+    assert events == [(2, INFO, "cc", "frame 2: commit: the exploration ends")]
 
 
 def test_a_run_of_misses_warns_once_then_debugs_then_ends_with_its_length():
@@ -104,14 +105,62 @@ def test_a_node_the_cc_went_on_without_times_out_once_and_comes_back():
     assert [s[1] for s in states] == ["detected", "timed out", "timed out", "detected"]
 
 
-def test_hooks_track_loss_from_the_metrics_and_a_nodes_own_track():
-    lost = {k: {"track_lost": k in (2, 3)} for k in range(5)}
+def test_a_node_the_bus_dropped_is_one_event_that_says_why_and_dropped_after_it():
+    fused = [[0, 1, 2], [0, 2], [0, 2], [0], [0]]
+    drops = {1: {1: "gone"}, 3: {2: "silent"}}
+    state, events, states = EventState(), [], []
+    for k in range(5):
+        blocks, ests, truth = _frame(k, [0, 1, 2], fused=fused[k])
+        got = frame_events(state, k, blocks, ests, [], truth, {}, drops.get(k))
+        events += [(k, e.level, e.name, e.message) for e in got.events]
+        states.append(got.node_state)
+        state = got.after
+    went_on = ", the CC went on without its estimate"
+    assert events == [
+        (1, ERROR, "node/1", "frame 1: dropped for the rest of the run (its liveliness token "
+                             "went)" + went_on),
+        (3, ERROR, "node/2", "frame 3: dropped for the rest of the run (silent past the frame "
+                             "timeout)" + went_on),
+    ]  # fmt: skip
+    assert [s[1:] for s in states] == [
+        ["detected", "detected"],
+        ["dropped", "detected"],
+        ["dropped", "detected"],
+        ["dropped", "dropped"],
+        ["dropped", "dropped"],
+    ]
+    assert state.dropped == {1, 2} and state.timed_out == {1: 1, 2: 3}
+
+
+def test_a_node_dropped_after_its_estimate_was_fused_is_not_timed_out_later():
+    fused, state, events = [[0, 1], [0]], EventState(), []
+    for k in range(2):
+        blocks, ests, truth = _frame(k, [0, 1], fused=fused[k])
+        got = frame_events(state, k, blocks, ests, [], truth, {}, {1: "gone"} if k == 0 else {})
+        events += [(k, e.message) for e in got.events]
+        state = got.after
+    assert events == [(0, "frame 0: dropped for the rest of the run (its liveliness token went)")]
+    assert got.node_state == ["detected", "dropped"]
+
+
+def test_track_loss_and_re_acquisition_from_the_metrics():
+    lost = {
+        k: {"track_lost": k in (2, 3), "position_error_m": 10.0 * k, "nodes_lost": [k == 3]}
+        for k in range(5)
+    }
     events, _ = _run([_frame(k, [0]) for k in range(5)], metrics=lost)
     assert events == [
-        (2, WARNING, "cc", "frame 2: track lost"),
-        (4, INFO, "cc", "frame 4: track re-acquired after 2 frames lost"),
-    ]
+        (2, WARNING, "cc", "frame 2: track lost: the CC is 20 m off the target"),
+        (4, INFO, "cc", "frame 4: track re-acquired after 2 frames lost: the CC is 40 m off "
+                        "the target"),
+    ]  # fmt: skip
+    by_node = {k: dict(lost[k], nodes_lost=[False, k >= 1]) for k in range(5)}
+    events, _ = _run([_frame(k, [0, 1]) for k in range(3)], metrics=by_node)
+    assert events[0] == (2, WARNING, "cc", "frame 2: track lost: the CC is 20 m off the "
+                                           "target, node 1 searching")  # fmt: skip
 
+
+def test_a_nodes_own_track_hook():
     @dataclasses.dataclass(frozen=True)
     class WithMode:  # an estimate that carries its node's own track (dwell_mode)
         node: int

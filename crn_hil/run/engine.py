@@ -16,7 +16,7 @@ from crn_hil.messages import Feedback, NodeEstimate, TrackState
 from crn_hil.rf.emulator import EmulatorOutput
 from crn_hil.rf.geometry import Geometry
 from crn_hil.rf.interference import InterferenceSource
-from crn_hil.run.metrics import TrialResult, counted_values, frame_metrics
+from crn_hil.run.metrics import TrialResult, frame_metrics
 from crn_hil.run.node import process_all
 from crn_hil.run.setup import RunSetup
 from crn_hil.scenario import Scenario
@@ -67,7 +67,7 @@ def run_trial(
         estimates = process_all(nodes, out.blocks)
         state, next_release = cc.step(k, estimates, emulated.true_sinr_next)
         inbox = list(release.inbox)
-        metrics = frame_metrics(out.truth, estimates, state, counted_values(inbox), channels)
+        metrics = frame_metrics(scenario, out.truth, estimates, state, inbox, channels)
         result.append(metrics)
         if observer is not None:
             observer.on_frame(FrameRecord(k, channels, inbox, out, estimates, state, metrics))

@@ -1,22 +1,23 @@
 """Events of a run: what a user looks for on a timeline, derived after the fact per frame.
 
 ``frame_events(before, frame, ...)`` is one pure step: from what frame k holds already
-(the IQ blocks, the estimates the CC fused, the feedback, the truth and the metrics) and
-the ``EventState`` after frame k - 1, it gives frame k's events, each node's state for
-Foxglove's State Transitions panel, and the state after frame k. No actor sees any of it;
-the frame writer writes the events as ``foxglove.Log`` messages (``/viz/events``) and the
-node states in the plot scalars, so the in-process and the distributed recording agree by
-construction.
+(the IQ blocks, the estimates the CC fused, the feedback, the truth, the metrics and, over
+the bus, the nodes the CC dropped in it) and the ``EventState`` after frame k - 1, it gives
+frame k's events, each node's state for Foxglove's State Transitions panel, and the state
+after frame k. No actor sees any of it; the frame writer writes the events as
+``foxglove.Log`` messages (``/viz/events``) and the node states in the plot scalars, so the
+in-process and the distributed recording agree by construction.
 
 The events, in the order a frame lists them:
-* **commit** (once): the first frame whose feedback holds an ``etc-list`` message of one
-  matching (the ETC family's commit: the list of one matching each node plays from then
-  on); its text names the matching;
-* **track lost / re-acquired** (the fused track) and **node lost / (re-)acquired** (a
-  node's own track): read from metrics and estimate fields that not every recording has
-  (``_metrics_track_lost``, ``_own_track``); none without them;
-* **timed out** / **back**: a node whose IQ block is in the frame but whose estimate the
-  CC did not fuse, and the frame it is fused again;
+* **commit** (once): the frame whose metrics say ``commit`` (its inbox held the CC's commit
+  notice); the text names the matching of the frame's ``etc-list`` of one matching;
+* **track lost / re-acquired**: the metrics' ``track_lost`` (the CC's error beyond the
+  range gate, or a node lost its own track), with the error and the nodes lost;
+* **node lost / (re-)acquired the target**: a node's own track (``_own_track``), read from
+  an estimate field that not every recording has; none without it;
+* **dropped** / **timed out** / **back**: a node the CC dropped for the rest of the run
+  (``dropped``: the bus's bookkeeping, with why), and a node whose IQ block is in the frame
+  but whose estimate the CC did not fuse, and the frame it is fused again;
 * **collision**: per channel that two nodes or more used (the truth), naming the nodes
   and which of them flagged it from their own signal; a flag that truth does not confirm
   is an event of its own;
@@ -32,13 +33,15 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from crn_hil.messages import Feedback, IQBlock, NodeEstimate
+from crn_hil.policies.etc_exploration import LIST_KIND
 from crn_hil.rf.emulator import FrameTruth
 
 #: foxglove.Log levels (the numbers of its LogLevel enum)
 DEBUG, INFO, WARNING, ERROR = 1, 2, 3, 4
 #: what each node's State Transitions series shows, per frame
-NODE_STATES = ("detected", "missed", "collided", "timed out")
-COMMIT_LIST_KIND = "etc-list"  # crn_hil.policies.etc_exploration.LIST_KIND
+NODE_STATES = ("detected", "missed", "collided", "timed out", "dropped")
+#: why the bus dropped a node (the reasons of ``ctl/dropped``), as the events and ``info`` say it
+DROP_REASONS = {"gone": "its liveliness token went", "silent": "silent past the frame timeout"}
 
 
 @dataclass(frozen=True)
@@ -54,11 +57,12 @@ class Event:
 @dataclass(frozen=True)
 class EventState:
     """What the events of the next frame depend on: the commit, the nodes timed out and
-    those missing the target (since which frame), whether the fused track was lost (since
-    when) and each node's own track."""
+    those missing the target (since which frame), the nodes dropped for the run, whether
+    the fused track was lost (since when) and each node's own track."""
 
     committed: bool = False
     timed_out: Mapping[int, int] = field(default_factory=dict)
+    dropped: frozenset[int] = frozenset()
     missing: Mapping[int, int] = field(default_factory=dict)
     track_lost_since: int | None = None
     own_track: Mapping[int, str] = field(default_factory=dict)
@@ -81,24 +85,32 @@ def frame_events(
     feedback: Sequence[Feedback],
     truth: FrameTruth,
     metrics: Mapping[str, Any],
+    dropped: Mapping[int, str] | None = None,
 ) -> FrameEvents:
-    """The events of frame ``frame`` (see the module docstring), after ``before``."""
+    """The events of frame ``frame`` (see the module docstring), after ``before``;
+    ``dropped``: the nodes the CC dropped in this frame and why (a key of
+    ``DROP_REASONS``), none in a run in one process."""
     by_node = {e.node: e for e in fused}
     events: list[Event] = []
     committed = before.committed or _commit(frame, feedback, metrics, events)
     lost_since = _track(before.track_lost_since, frame, metrics, events)
     own = _own_tracks(before.own_track, frame, fused, events)
-    timed_out = _timeouts(before.timed_out, frame, blocks, by_node, events)
+    drops = dict(dropped or {})
+    timed_out = _timeouts(before, frame, blocks, by_node, drops, events)
+    gone = before.dropped | drops.keys()
     _collisions(frame, blocks, by_node, truth, events)
     missing = _misses(before.missing, frame, fused, events)
-    states = [_node_state(by_node.get(b.node), bool(truth.collided[b.node])) for b in blocks]
-    after = EventState(committed, timed_out, missing, lost_since, own)
+    states = [
+        _node_state(by_node.get(b.node), bool(truth.collided[b.node]), b.node in gone)
+        for b in blocks
+    ]
+    after = EventState(committed, timed_out, frozenset(gone), missing, lost_since, own)
     return FrameEvents(events, states, after)
 
 
-def _node_state(estimate: NodeEstimate | None, collided: bool) -> str:
+def _node_state(estimate: NodeEstimate | None, collided: bool, dropped: bool) -> str:
     if estimate is None:
-        return "timed out"
+        return "dropped" if dropped else "timed out"
     if collided:
         return "collided"
     return "detected" if estimate.detected else "missed"
@@ -108,11 +120,10 @@ def _commit(
     frame: int, feedback: Sequence[Feedback], metrics: Mapping[str, Any], out: list[Event]
 ) -> bool:
     """Whether the exploration commits in this frame (an event if so)."""
-    flagged = _metrics_commit(frame, metrics)
-    lists = sorted((f for f in feedback if f.kind == COMMIT_LIST_KIND), key=lambda f: f.node)
-    single = bool(lists) and all(len(f.values) == 1 for f in lists)
-    if not (single if flagged is None else flagged):
+    if not metrics.get("commit"):
         return False
+    lists = sorted((f for f in feedback if f.kind == LIST_KIND), key=lambda f: f.node)
+    single = bool(lists) and all(len(f.values) == 1 for f in lists)
     matching = ", ".join(str(int(f.values[0])) for f in lists) if single else ""
     text = f"frame {frame}: commit" + (f" to the matching ({matching})" if matching else "")
     out.append(Event(INFO, "cc", text + ": the exploration ends"))
@@ -122,14 +133,18 @@ def _commit(
 def _track(
     lost_since: int | None, frame: int, metrics: Mapping[str, Any], out: list[Event]
 ) -> int | None:
-    """Loss and re-acquisition of the fused track; the frame it was lost in, or None."""
-    lost = _metrics_track_lost(metrics)
-    if lost is None or lost == (lost_since is not None):
+    """Loss and re-acquisition of the fused track (the metrics' ``track_lost``); the frame
+    it was lost in, or None."""
+    lost = metrics.get("track_lost")
+    if lost is None or bool(lost) == (lost_since is not None):
         return lost_since
+    error = f"the CC is {float(metrics['position_error_m']):.0f} m off the target"
     if lost:
-        out.append(Event(WARNING, "cc", f"frame {frame}: track lost"))
+        searching = [m for m, x in enumerate(metrics.get("nodes_lost", ())) if x]
+        said = f", node {_listed(searching)} searching" if searching else ""
+        out.append(Event(WARNING, "cc", f"frame {frame}: track lost: {error}{said}"))
         return frame
-    text = f"frame {frame}: track re-acquired after {_frames(frame - lost_since)} lost"
+    text = f"frame {frame}: track re-acquired after {_frames(frame - lost_since)} lost: {error}"
     out.append(Event(INFO, "cc", text))
     return None
 
@@ -157,18 +172,24 @@ def _own_tracks(
 
 
 def _timeouts(
-    before: Mapping[int, int],
+    before: EventState,
     frame: int,
     blocks: Sequence[IQBlock],
     by_node: Mapping[int, NodeEstimate],
+    dropped: Mapping[int, str],
     out: list[Event],
 ) -> Mapping[int, int]:
     """Nodes the CC went on without (since which frame), with an event when one starts or
-    ends."""
-    now = dict(before)
-    for b in blocks:
-        m = b.node
-        if m not in by_node and m not in now:
+    ends; a node dropped in this frame has one event, which says why, and none after it."""
+    now = dict(before.timed_out)
+    for m in sorted({b.node for b in blocks} | dropped.keys()):
+        if m in dropped:
+            text = f"frame {frame}: dropped for the rest of the run ({DROP_REASONS[dropped[m]]})"
+            if m not in by_node:
+                now.setdefault(m, frame)
+                text += ", the CC went on without its estimate"
+            out.append(Event(ERROR, f"node/{m}", text))
+        elif m not in by_node and m not in now and m not in before.dropped:
             now[m] = frame
             text = f"frame {frame}: timed out, the CC went on without its estimate"
             out.append(Event(ERROR, f"node/{m}", text))
@@ -233,23 +254,7 @@ def _frames(n: int) -> str:
     return f"{n} frame" if n == 1 else f"{n} frames"
 
 
-# -- hooks: fields that recordings of newer runs carry ---------------------------------------
-def _metrics_commit(frame: int, metrics: Mapping[str, Any]) -> bool | None:
-    """The commit as the metrics state it, if they do: ``commit`` (True in the frame a
-    commit notice arrived) or ``commit_frame``; None: derive it from the feedback."""
-    if metrics.get("commit") is not None:
-        return bool(metrics["commit"])
-    if metrics.get("commit_frame") is not None:
-        return int(metrics["commit_frame"]) == frame
-    return None
-
-
-def _metrics_track_lost(metrics: Mapping[str, Any]) -> bool | None:
-    """Whether the fused track is lost in this frame (metrics ``track_lost``), if known."""
-    lost = metrics.get("track_lost")
-    return None if lost is None else bool(lost)
-
-
+# -- hook: a field that recordings of newer runs carry ------------------------------------
 def _own_track(estimate: NodeEstimate) -> str | None:
     """A node's own track, ``track`` or ``search`` (the estimate's ``dwell_mode``), if known
     (a ``cue`` dwell keeps the mode it had)."""

@@ -16,7 +16,7 @@ already (the bus recorder writes what it received).
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from typing import Any, NamedTuple
 
 from crn_hil.io.log import catalog, codec, events, topics
@@ -88,10 +88,11 @@ class FrameWriter:
             w.add_metadata(layout.LAYOUT_METADATA_NAME, md, sealed=False)
         self.frames = 0
 
-    def write(self, k: int, parts: Parts) -> None:
+    def write(self, k: int, parts: Parts, dropped: Mapping[int, str] | None = None) -> None:
+        """Frame k; ``dropped``: the nodes the bus dropped in it and why (for the events)."""
         t = topics.log_time_ns(self.scenario, k)
         if self.views_on:
-            parts = parts | self._views(k, t, parts)
+            parts = parts | self._views(k, t, parts, dropped)
         with signals_deferred():  # a signal waits for the whole frame (and costs one hold)
             for entry in catalog.RECORDED:
                 for part in parts.get(entry, ()):
@@ -107,7 +108,7 @@ class FrameWriter:
         if self.tee is not None:
             self.tee(part.topic, t_ns, payload)
 
-    def _views(self, k: int, t_ns: int, parts: Parts) -> Parts:
+    def _views(self, k: int, t_ns: int, parts: Parts, dropped: Mapping[int, str] | None) -> Parts:
         """The 3D scene, each node's range-Doppler map, the plot scalars and the events of
         frame k."""
         blocks = messages(parts, catalog.IQ)
@@ -119,7 +120,9 @@ class FrameWriter:
         scene = views.scene_update(t_ns, self.geometry, truth, state, present, s.channels.count)
         images = views.range_doppler_images(t_ns, blocks, s.pulse_samples)
         feedback = messages(parts, catalog.FEEDBACK)
-        got = events.frame_events(self.events, k, blocks, present, feedback, truth, metrics.values)
+        got = events.frame_events(
+            self.events, k, blocks, present, feedback, truth, metrics.values, dropped
+        )
         self.events = got.after
         full = every_node(k, present, blocks)
         scalars = self.scalars.encode(k, full, truth, metrics.values, got.node_state)
