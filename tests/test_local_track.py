@@ -53,6 +53,16 @@ def _hit(frame: int, aim) -> NodeEstimate:
     )  # fmt: skip
 
 
+def _lost(footprint) -> tuple[LocalTrack, int]:
+    """A track that lost the target on expected misses, and the first frame it searches."""
+    track, k = _track(footprint), 0
+    while not track.searching:
+        track.aim(k)
+        track.observe(_miss(k, QUIET_W))
+        k += 1
+    return track, k
+
+
 QUIET_W = 1e-30  # heard in the channel: any echo would be far above it (a detection expected)
 LOUD_W = 1.0  # no echo could be seen over it
 
@@ -109,12 +119,7 @@ def test_a_search_detection_not_confirmed_is_a_false_alarm(footprint):
     """One detection in a search frame is only tentative: the next frame dwells on it; if
     that frame brings nothing, the search goes on from where it was (no acquisition, the
     track as before)."""
-    track = _track(footprint)
-    k = 0
-    while not track.searching:
-        track.aim(k)
-        track.observe(_miss(k, QUIET_W))
-        k += 1
+    track, k = _lost(footprint)
     aim = track.aim(k)
     before = track.state
     r_pred = float(np.hypot(*before[:2]))
@@ -152,12 +157,7 @@ def test_a_region_outgrowing_the_gate_is_a_loss(footprint):
 
 
 def test_a_search_that_finds_the_target_acquires_it(footprint):
-    track = _track(footprint)
-    k = 0
-    while not track.searching:
-        track.aim(k)
-        track.observe(_miss(k, QUIET_W))
-        k += 1
+    track, k = _lost(footprint)
     aim = track.aim(k)  # the centre cell: the prediction, near enough to see the target
     est = track.observe(_hit(k, aim))
     assert track.searching and est.acquisitions == 0  # tentative: the next frame confirms
