@@ -33,7 +33,7 @@ from crn_hil.io.bus.emulator import run_emulator
 from crn_hil.io.bus.node import run_node
 from crn_hil.io.bus.recorder import run_recorder
 from crn_hil.io.bus.security import OPEN, Credentials
-from crn_hil.io.bus.transport import DEFAULT_CONNECT_TIMEOUT_S, ZenohTransport
+from crn_hil.io.bus.transport import DEFAULT_CONNECT_TIMEOUT_S, ZENOH_LEASE_S, ZenohTransport
 from crn_hil.io.log import codec
 from crn_hil.io.log.codec import RunInfo
 from crn_hil.io.log.writer import DEFAULT_CHUNK_SIZE, RunLogWriter
@@ -53,13 +53,15 @@ Echo = Callable[..., None]  # echo(message, err=False), as click.echo
 class BusConf:
     """Where a process's Zenoh session goes: ``connect`` a hub (a client; a peer listening
     on ``peer_listen`` if given) or ``listen`` (be the hub); ``creds``: how it proves that it
-    belongs to the run (``crn_hil.io.bus.security``)."""
+    belongs to the run (``crn_hil.io.bus.security``); ``lease_s``: how long the others keep
+    its link open while they hear nothing on it (Zenoh's lease; None: Zenoh's 10 s)."""
 
     connect: str | None = None
     listen: str | None = None
     connect_timeout_s: float = DEFAULT_CONNECT_TIMEOUT_S
     peer_listen: str | None = None
     creds: Credentials = OPEN
+    lease_s: float | None = None
 
     def open(self, role: str) -> ZenohTransport:
         if self.connect is None and self.listen is None:
@@ -82,6 +84,7 @@ class BusConf:
             connect_timeout_s=self.connect_timeout_s,
             peer_listen=self.peer_listen,
             creds=self.creds,
+            lease_s=self.lease_s,
         )
 
     def argv(self) -> list[str]:
@@ -89,6 +92,7 @@ class BusConf:
         out += [] if self.listen is None else ["--listen", self.listen]
         out += ["--connect-timeout", str(self.connect_timeout_s)]
         out += [] if self.peer_listen is None else ["--peer-listen", self.peer_listen]
+        out += [] if self.lease_s is None else ["--lease", str(self.lease_s)]
         return out + self.creds.argv()
 
 
@@ -142,6 +146,14 @@ def coordinator_main(
 ) -> None:
     """The central coordinator: readiness, lockstep, fusion (EKF), the policy's CC half."""
     with life.held(lifeline), conf.open("cc") as t:
+        if lifeline is None and frame_timeout_s < ZENOH_LEASE_S:
+            _echo(
+                f"note: --frame-timeout {frame_timeout_s:g} s is below Zenoh's default lease "
+                f"({ZENOH_LEASE_S:g} s): give the nodes --lease {frame_timeout_s:g} or less, "
+                "or what queues for a node whose link is cut, once it is dropped, can hold up "
+                "the hub",
+                err=True,
+            )
         ctx = _context(t, run_id, replay)
         run_coordinator(
             t,
@@ -248,7 +260,7 @@ def hub_main(conf: BusConf, echo: Echo = _echo) -> None:
     ``conf.listen``; runs until interrupted."""
     if conf.listen is None or conf.connect is not None:
         raise TransportError("the hub takes --listen ENDPOINT (and no --connect)")
-    with ZenohTransport("hub", listen=conf.listen, creds=conf.creds):
+    with ZenohTransport("hub", listen=conf.listen, creds=conf.creds, lease_s=conf.lease_s):
         echo(f"hub listening on {conf.listen} (Ctrl-C to stop)")
         if conf.creds.open and not conf.listen.startswith("unixsock-stream/"):
             echo(
