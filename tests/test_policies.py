@@ -12,8 +12,9 @@ import pytest
 import crn_hil.run.setup as run_setup
 from crn_hil.messages import Feedback
 from crn_hil.policies import get_spec, make_halves, policy_ids, resolve_params
-from crn_hil.policies.base import NodeHalf
+from crn_hil.policies.base import CoordinatorHalf, NodeHalf
 from crn_hil.policies.etc_exploration import LIST_KIND, block_frames, eliminate
+from crn_hil.policies.target_fix import POSITION_KIND
 from crn_hil.run.engine import run_trial
 
 LEARNING = ["c-etc", "c-etp", "h-etp", "etp", "mc"]
@@ -76,6 +77,12 @@ class IsolatedNode(NodeHalf):
     def update(self, estimate):
         self.inner.update(dataclasses.replace(estimate))
 
+    def attach(self, track):
+        self.inner.attach(track)
+
+    def target_cue(self, frame):
+        return self.inner.target_cue(frame)
+
 
 def _references(obj, target, depth=4, seen=None) -> bool:
     seen = seen if seen is not None else set()
@@ -123,6 +130,58 @@ def test_halves_talk_only_through_messages(small, pid, monkeypatch):
 FAST = {"max_epochs": 2}  # commit after epoch 2 (frame 3 N), so the tail is long
 
 
+class PoisonedCoordinator(CoordinatorHalf):
+    """Wraps a CC half: every node also finds, first in its inbox every frame, a target fix
+    (position and velocity) kilometres from the target, sent uncounted."""
+
+    def __init__(self, inner: CoordinatorHalf):
+        self.inner, self.needs_truth = inner, inner.needs_truth
+
+    def _poison(self, frame: int) -> list[Feedback]:
+        fix = (-4000.0, 25000.0, 150.0, -150.0)
+        return [Feedback(frame, m, POSITION_KIND, fix, counted=False) for m in range(self.nodes)]
+
+    def reset(self, setup, rng):
+        self.nodes = setup.nodes
+        return self._poison(0) + self.inner.reset(setup, rng)
+
+    def update(self, frame, estimates, state, truth_next=None):
+        return self._poison(frame + 1) + self.inner.update(frame, estimates, state, truth_next)
+
+
+class Commands:
+    def __init__(self):
+        self.commands = []
+
+    def on_frame(self, rec):
+        self.commands.append(rec.commands)
+
+
+@pytest.mark.parametrize("pid", policy_ids())
+def test_a_poisoned_target_fix_moves_only_a_policy_that_may_use_it(small, pid, monkeypatch):
+    """Channel, gate and beam of every node in every frame are unchanged by a false target
+    state the nodes may not use (every policy but H-ETP, whose position feedback is counted;
+    C-ETP uses a fix only with send_position); H-ETP's nodes follow it."""
+    params = FAST if "max_epochs" in get_spec(pid).defaults else None
+
+    def commands():
+        obs = Commands()
+        run_trial(small, pid, seed=3, params=params, observer=obs)
+        return obs.commands
+
+    clean = commands()
+
+    def poisoned(policy_id, setup):
+        cc, factory = make_halves(policy_id, setup)
+        return PoisonedCoordinator(cc), factory
+
+    monkeypatch.setattr(run_setup, "_policy_halves", poisoned)
+    if pid == "h-etp":
+        assert commands() != clean
+    else:
+        assert commands() == clean
+
+
 def _run_with_inbox(scenario, pid, seed, params=None):
     params = FAST | (params or {})
     obs = Inbox()
@@ -159,14 +218,14 @@ def test_c_etp_sends_the_whole_matrix_every_frame_after_commit(small):
     assert fb[commit] == m * m * n + m  # plus the one-matching list
 
 
-@pytest.mark.parametrize("period", [1, 5])
-def test_h_etp_sends_metric_once_then_position(small, period):
-    params = {"feedback_period": period}
+@pytest.mark.parametrize(("period", "velocity"), [(1, 0), (5, 0), (5, 1)])
+def test_h_etp_sends_metric_once_then_position(small, period, velocity):
+    params = {"feedback_period": period, "send_velocity": velocity}
     pf, msgs = _run_with_inbox(small, "h-etp", 1, params)
     commit = _commit_frame(msgs)
     m, n = small.network.nodes, small.channels.count
     fb = np.array(pf["feedback_values"])
-    per_pos = 2 if period == 1 else 4  # position (+ velocity to extrapolate)
+    per_pos = 4 if velocity else 2  # position (+ velocity to extrapolate)
     assert fb[commit] == m * (1 + n + per_pos)  # list + channel metric + position
     after = fb[commit + 1 :]
     expect = [m * per_pos if (j + 1) % period == 0 else 0 for j in range(after.size)]
@@ -256,3 +315,26 @@ def test_tolerance_reaches_the_elimination(monkeypatch):
     monkeypatch.setattr(etc, "eliminate", spy)
     run_trial(load_scenario("quick").with_frames(40), "c-etc", seed=1, params={"tolerance": 0.3})
     assert seen and set(seen) == {0.3}
+
+
+def test_the_oracle_sends_its_truth_uncounted(small):
+    """The oracle's nodes get the best channels on the true SINR and the true target
+    position of the frame (their cue to re-acquire), none of it counted as feedback."""
+
+    class Truth:
+        def __init__(self):
+            self.frames = []
+
+        def on_frame(self, rec):
+            self.frames.append((rec.inbox, rec.emulated.truth.target_m, rec.channels))
+
+    obs = Truth()
+    pf = run_trial(small, "oracle", seed=2, observer=obs).per_frame
+    assert sum(pf["feedback_values"]) == 0
+    for inbox, target_m, channels in obs.frames:
+        assert inbox and not any(m.counted for m in inbox)
+        fixes = [m for m in inbox if m.kind == "oracle-target"]
+        assert len(fixes) == small.network.nodes
+        assert all(m.values == tuple(target_m) for m in fixes)
+        picks = {m.node: int(m.values[0]) for m in inbox if m.kind == "oracle-channel"}
+        assert tuple(picks[n] for n in range(small.network.nodes)) == channels

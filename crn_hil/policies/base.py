@@ -5,6 +5,11 @@ frame every ``NodeHalf.select`` picks a channel from its inbox, the node's estim
 ``NodeHalf.update``, and ``CoordinatorHalf.update`` sees every estimate plus the fused
 state and returns the messages for the next frame. The halves share no objects, so the
 distributed run can put them in different processes unchanged.
+
+A node aims its range gate and beam itself (``crn_hil.tracking.local.LocalTrack``, its own
+track); a node half adds to that only what its policy gives it: ``target_cue``, a target
+fix from the CC's feedback (counted like any feedback), and it may read the node's own
+track (``own_track``, handed over by the node before frame 0).
 """
 
 from __future__ import annotations
@@ -18,6 +23,7 @@ from typing import Any
 import numpy as np
 
 from crn_hil.messages import Feedback, NodeEstimate, TrackState
+from crn_hil.tracking.local import LocalTrack, TargetCue
 from crn_hil.tracking.tracker import Tracker
 
 
@@ -56,7 +62,6 @@ class PolicySetup:
     channels: int
     frames: int
     node_positions_m: np.ndarray
-    boresight_rad: np.ndarray
     wavelengths_m: np.ndarray
     echo_power_coef: float  # P_hat = coef * lambda^2 / r^4 (radar equation, known RCS)
     frame_s: float
@@ -67,10 +72,10 @@ class PolicySetup:
     params: dict[str, Any] = field(default_factory=dict)
 
     def new_tracker(self) -> Tracker:
-        """A CV EKF from the scenario's prior cue, predicted to mid-frame 0 (CC and ETP nodes)."""
+        """A CV EKF from the scenario's prior cue, predicted to mid-frame 0 (the CC's and
+        every node's own)."""
         tracker = Tracker(
             self.node_positions_m,
-            self.boresight_rad,
             self.prior_state,
             self.prior_sigma,
             self.frame_s,
@@ -83,6 +88,17 @@ class PolicySetup:
         """(M, N) echo power the radar equation predicts from estimated ranges."""
         r = np.maximum(np.asarray(ranges_m, dtype=float), 1.0)
         return self.echo_power_coef * self.wavelengths_m[None, :] ** 2 / r[:, None] ** 4
+
+
+@dataclass(frozen=True, eq=False)
+class TruthAhead:
+    """What a policy that ``needs_truth`` (the oracle, and only it) is handed of frame
+    ``frame`` before the frame happens: the (M, N) true per-sample main-beam SINR and the
+    true target position (m) at its mid-frame."""
+
+    frame: int
+    sinr: np.ndarray
+    target_m: np.ndarray
 
 
 #: the kind of the uncounted, empty message a CC half sends every node for the first frame
@@ -99,7 +115,7 @@ def commit_notices(frame: int, nodes: int) -> list[Feedback]:
 class CoordinatorHalf(ABC):
     """The part of a policy the CC runs."""
 
-    #: the oracle alone is handed the true SINR of the next frame
+    #: the oracle alone is handed the truth of the next frame (``TruthAhead``)
     needs_truth: bool = False
     #: the first frame played on the committed matching once an exploration phase has
     #: ended (sent as :func:`commit_notices` for that frame); None before it, and always
@@ -116,13 +132,16 @@ class CoordinatorHalf(ABC):
         frame: int,
         estimates: Sequence[NodeEstimate],
         state: TrackState,
-        true_sinr_next: np.ndarray | None = None,
+        truth_next: TruthAhead | None = None,
     ) -> list[Feedback]:
         """After frame ``frame``: learn from the estimates, return messages for frame + 1."""
 
 
 class NodeHalf(ABC):
     """The part of a policy node ``node`` runs."""
+
+    #: the node's own track (read only), handed over by the node before frame 0
+    own_track: LocalTrack | None = None
 
     @abstractmethod
     def reset(self, setup: PolicySetup, node: int, rng: np.random.Generator) -> None: ...
@@ -134,6 +153,15 @@ class NodeHalf(ABC):
     def update(self, estimate: NodeEstimate) -> None:  # noqa: B027 - optional hook
         """Learn from this node's own estimate of the frame just processed."""
 
+    def attach(self, track: LocalTrack) -> None:
+        """Take the node's own track (a half reads it, never changes it)."""
+        self.own_track = track
+
+    def target_cue(self, frame: int) -> TargetCue | None:
+        """The target fix this half holds from the CC's feedback, after ``select`` of
+        ``frame`` (None: the policy gives the node none)."""
+        return None
+
 
 class SilentCoordinatorHalf(CoordinatorHalf):
     """A coordinator half that sends nothing (fully decentralised policies)."""
@@ -141,7 +169,7 @@ class SilentCoordinatorHalf(CoordinatorHalf):
     def reset(self, setup: PolicySetup, rng: np.random.Generator) -> list[Feedback]:
         return []
 
-    def update(self, frame, estimates, state, true_sinr_next=None) -> list[Feedback]:
+    def update(self, frame, estimates, state, truth_next=None) -> list[Feedback]:
         return []
 
 

@@ -37,6 +37,7 @@ from crn_hil.io.bus.transport import BusMessage, Transport
 from crn_hil.io.bus.validation import Inbound
 from crn_hil.io.log import codec, topics
 from crn_hil.messages import NodeEstimate
+from crn_hil.policies.base import TruthAhead
 from crn_hil.run.coordinator import Release
 
 EMULATOR_GRACE_S = 5.0  # beyond the emulator's own frame timeout, before it counts as stuck
@@ -94,7 +95,7 @@ class _CoordinatorLoop:
         self.inbound = Inbound(ctx, self.presence, "cc")
         self.dead: set[int] = set()
         self.est: dict[int, dict[int, tuple[NodeEstimate, float]]] = {}  # with arrival time
-        self.truth: dict[int, np.ndarray] = {}
+        self.truth: dict[int, TruthAhead] = {}
         self.emitted: dict[int, _Emitted] = {}
         self.released_at = 0.0  # when the frame being gathered was released (monotonic s)
         self.gone: dict[int, float] = {}  # node -> when its liveliness token went
@@ -120,7 +121,8 @@ class _CoordinatorLoop:
                 d["dropped"], d["gone"], d["waited_s"], d["waited_for"], time.monotonic()
             )
         elif msg.key == self.truth_key:
-            self.truth[d["frame"]] = np.array(d["sinr"], dtype=float).reshape(d["shape"])
+            sinr = np.array(d["sinr"], dtype=float).reshape(d["shape"])
+            self.truth[d["frame"]] = TruthAhead(d["frame"], sinr, np.array(d["target_m"]))
         elif msg.key == self.written_key:
             self.written = d["frames"]
         elif msg.key == self.ack_key:
@@ -172,8 +174,8 @@ class _CoordinatorLoop:
             self.next_message()
         self.t.publish(ctx.ctl("start"), js({"frames": ctx.frames}))
 
-    def wait_truth(self, j: int) -> np.ndarray:
-        what = f"no true SINR of frame {j} from the emulator"
+    def wait_truth(self, j: int) -> TruthAhead:
+        what = f"no truth of frame {j} from the emulator"
         self.wait_for(lambda: j in self.truth, what, self.emulator_wait_s, "emulator")
         return self.truth.pop(j)
 
@@ -229,12 +231,11 @@ class _CoordinatorLoop:
             self.t.publish(self.ctx.ctl("dropped"), js({"frame": k, "node": m, "reason": why}))
 
     def release(self, rel: Release) -> None:
-        """The frame's feedback, each message on its node's key, then its gates, beams and who
-        got feedback (so a node knows what to wait for) to the nodes and the emulator."""
+        """The frame's feedback, each message on its node's key, then who got feedback (so a
+        node knows what to wait for) to the nodes and the emulator."""
         for msg in rel.inbox:
             self.t.publish(self.ctx.key(topics.feedback(msg.node)), codec.encode(msg))
-        header = {"frame": rel.frame, "gates": list(rel.gates), "feedback": _addressees(rel)}
-        header["pointing"] = list(rel.pointing_rad)
+        header = {"frame": rel.frame, "feedback": _addressees(rel)}
         self.t.publish(self.ctx.ctl("release"), js(header))
         self.released_at = time.monotonic()
 
