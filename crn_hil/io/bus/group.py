@@ -36,6 +36,7 @@ STATUS_WAIT_S = 1.0  # a child gone without a status: how long its exit code may
 START_METHODS = ("forkserver", "subprocess")
 _PRELOAD = ["crn_hil.io.bus.roles"]  # every role and what it imports
 _mp_context = None
+_stop_registered = False
 
 
 def _forkserver():
@@ -72,11 +73,31 @@ def _without_main_module():
 
 
 def forkserver_running() -> None:
+    """Start the forkserver if it is not running; it is stopped when this process exits."""
+    global _stop_registered
     _forkserver()
     from multiprocessing import forkserver
 
     with _without_main_module():
         forkserver.ensure_running()
+    if not _stop_registered:
+        atexit.register(forkserver_stopped)
+        _stop_registered = True
+
+
+def forkserver_stopped() -> None:
+    """Stop the forkserver and wait for its end, so that a command leaves no process behind
+    (the server would outlive it until it noticed its parent had gone)."""
+    from multiprocessing import forkserver
+
+    server = forkserver._forkserver
+    if getattr(server, "_forkserver_pid", None) is None:
+        return
+    try:
+        server._stop()  # CPython's own stop (closes the server's pipe, waits for it)
+    except OSError:  # already gone and reaped: forget it, as the stop would have
+        server._forkserver_pid = server._forkserver_alive_fd = None
+        server._forkserver_address = None
 
 
 def _child_main(call: RoleCall, log: str, lifeline) -> None:
@@ -108,6 +129,10 @@ class _ForkedProc:
 
     def send_signal(self, sig: int) -> None:
         os.kill(self.pid, sig)
+
+    def wait(self, timeout_s: float) -> None:
+        """Until the forkserver has reaped the child and reported its exit code."""
+        self._p.join(timeout_s)
 
 
 @dataclass
@@ -225,9 +250,8 @@ class ProcessGroup:
                 self.wait(GRACE_S)
         for c in self.children:
             c.life.close()
-            if isinstance(c.proc, subprocess.Popen):
-                with contextlib.suppress(subprocess.TimeoutExpired):
-                    c.proc.wait(STATUS_WAIT_S)  # gone already: reap it
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                c.proc.wait(STATUS_WAIT_S)  # gone already: reaped (the forkserver's by it)
 
     def __enter__(self) -> ProcessGroup:
         return self
