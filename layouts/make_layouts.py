@@ -12,7 +12,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from crn_hil.io.log.layout import foxglove_layout
+from crn_hil.io.log.layout import NODE_SERIES, foxglove_layout
 
 NODES = 5
 HERE = Path(__file__).parent
@@ -86,7 +86,7 @@ def app_layout() -> dict:
             "paths": [
                 series(f"/viz/scalars.{field}[{m}]", f"node {m} {what}", m)
                 for m in range(NODES)
-                for field, what in (("node_state", "state"), ("channel", "channel"))
+                for field, what in NODE_SERIES
             ],
         },
         "Log!events": {"topicToRender": "/viz/events", "minLogLevel": 2},

@@ -18,7 +18,7 @@ def _frame(k, channels, detected=None, collided=None, flagged=None, fused=None):
     """Frame k's blocks, fused estimates and truth: node m on ``channels[m]``."""
     m = range(len(channels))
     detected = detected or [True] * len(channels)
-    blocks = [IQBlock(k, i, channels[i], 0, EMPTY, 1.0, EMPTY, 1.0) for i in m]
+    blocks = [IQBlock(k, i, channels[i], 0, 0.0, EMPTY, 1.0, EMPTY, 1.0) for i in m]
     ests = [
         dataclasses.replace(
             missing_estimate(k, i, channels[i]),
@@ -30,7 +30,7 @@ def _frame(k, channels, detected=None, collided=None, flagged=None, fused=None):
     ]
     hit = np.array([bool(collided and i in collided) for i in m])
     z = np.zeros(len(channels))
-    truth = FrameTruth(k, np.zeros(2), np.zeros(2), z, np.ones((len(channels), 4)), z, hit)
+    truth = FrameTruth(k, np.zeros(2), np.zeros(2), z, np.ones((len(channels), 4)), z, hit, z)
     return blocks, ests, truth
 
 
@@ -156,29 +156,36 @@ def test_track_loss_and_re_acquisition_from_the_metrics():
     ]  # fmt: skip
     by_node = {k: dict(lost[k], nodes_lost=[False, k >= 1]) for k in range(5)}
     events, _ = _run([_frame(k, [0, 1]) for k in range(3)], metrics=by_node)
-    assert events[0] == (2, WARNING, "cc", "frame 2: track lost: the CC is 20 m off the "
-                                           "target, node 1 searching")  # fmt: skip
+    assert events[0] == (2, WARNING, "cc", "frame 2: track lost: node 1 searching (the CC is "
+                                           "20 m off the target)")  # fmt: skip
 
 
-def test_a_nodes_own_track_hook():
-    @dataclasses.dataclass(frozen=True)
-    class WithMode:  # an estimate that carries its node's own track (dwell_mode)
-        node: int
-        channel: int
-        detected: bool
-        collided: bool
-        dwell_mode: str
-
-    modes = ["search", "track", "track", "search", "cue", "search", "track"]
+def test_a_nodes_own_track_from_its_counts_of_losses_and_acquisitions():
+    # (dwell mode, losses, acquisitions) per frame, as a node's own track reports them: it
+    # starts searching, acquires in frame 2, loses in 4, re-acquires in 7, loses in 9
+    own = [("search", 0, 0), ("search", 0, 0), ("search", 0, 1), ("track", 0, 1),
+           ("track", 1, 1), ("search", 1, 1), ("cue", 1, 1), ("search", 1, 2),
+           ("track", 1, 2), ("track", 2, 2)]  # fmt: skip
     frames = []
-    for k, mode in enumerate(modes):
-        blocks, _, truth = _frame(k, [0])
-        frames.append((blocks, [WithMode(0, 0, True, False, mode)], truth))
+    for k, (mode, losses, acquisitions) in enumerate(own):
+        blocks, (est,), truth = _frame(k, [0])
+        est = dataclasses.replace(
+            est, dwell_mode=mode, track_losses=losses, acquisitions=acquisitions
+        )
+        frames.append((blocks, [est], truth))
     events, _ = _run(frames)
     assert events == [
-        (1, INFO, "node/0", "frame 1: acquired the target"),
-        (3, WARNING, "node/0", "frame 3: lost the target"),
-        (6, INFO, "node/0", "frame 6: re-acquired the target"),
+        (2, INFO, "node/0", "frame 2: acquired the target"),
+        (4, WARNING, "node/0", "frame 4: lost the target (its own track)"),
+        (7, INFO, "node/0", "frame 7: re-acquired the target after 3 frames searching"),
+        (9, WARNING, "node/0", "frame 9: lost the target (its own track)"),
+    ]
+    # without the estimates of frames 2-7 the counts catch up at once (step k: frame k + 6)
+    events, _ = _run([frames[k] for k in (0, 1, 8, 9)])
+    assert [(k, level, text.split(": ", 1)[1]) for k, level, _, text in events] == [
+        (2, WARNING, "lost the target (its own track)"),
+        (2, INFO, "re-acquired the target"),
+        (3, WARNING, "lost the target (its own track)"),
     ]
 
 

@@ -16,9 +16,10 @@ from click.testing import CliRunner
 from log_events import recorded_events
 
 from crn_hil.cli.main import cli
-from crn_hil.io.log import layout, topics
+from crn_hil.io.log import codec, layout, topics
 from crn_hil.io.log.events import INFO, WARNING
-from crn_hil.io.log.reader import open_run_log
+from crn_hil.io.log.layout import NODE_SERIES
+from crn_hil.io.log.reader import open_run_log, trial_result_from_log
 
 JS_DIR = Path(__file__).parent / "js"
 
@@ -99,22 +100,46 @@ def test_foxglove_reader_decodes_the_layout_the_events_and_epoch_times(node_js, 
     lay = report["layout"]  # as @mcap/core read the record: key "", foxglove-sdk's JSON
     assert lay["keys"] == [""] and lay["version"] == 1
     assert lay["panels"] == ["ThreeDee", "Image", *["Plot"] * 5, "StateTransitions", "Log"]
-    assert {topics.EVENTS, f"{topics.SCALARS}.node_state[2]", topics.SCENE} <= set(lay["paths"])
+    paths = {topics.EVENTS, topics.SCENE, *(f"{topics.SCALARS}.{f}[2]" for f, _ in NODE_SERIES)}
+    assert paths <= set(lay["paths"])
 
     events = [(int(e["log_time"]), e["level"], e["name"], e["message"]) for e in report["events"]]
     ours = [(e.log_time, e.level, e.name, e.message) for e in recorded_events(out)]
     assert events == ours and all(e.stamp_ns == e.log_time for e in recorded_events(out))
     scenario = open_run_log(out).scenario
-    commits = [e for e in events if e[2] == "cc"]
+    commits = [e for e in events if e[2] == "cc" and "commit" in e[3]]
     assert len(commits) == 1 and commits[0][1] == INFO and "commit to the matching" in commits[0][3]
     k = int(commits[0][3].split()[1].rstrip(":"))
     assert commits[0][0] == topics.log_time_ns(scenario, k)
     assert any(e[1] == WARNING and "missed detection" in e[3] for e in events)
+    _assert_events_follow_the_recorded_data(out, events)
 
     assert report["topics"][topics.EVENTS]["schema"] == "foxglove.Log"
     first, last = int(report["first_log_time"]), int(report["last_log_time"])
     assert first == 1_748_779_200_026_214_400  # 2025-06-01T12:00:00Z + half a frame, in ns
     assert last == topics.log_time_ns(scenario, 39)
+
+
+def _frame_of(event) -> int:
+    return int(event[3].split()[1].rstrip(":"))
+
+
+def _assert_events_follow_the_recorded_data(out, events):
+    """The commit, the track's losses and the nodes' own tracks among the events Foxglove's
+    reader decoded are where the recording's metrics and estimates put them."""
+    log, result = open_run_log(out), trial_result_from_log(out)
+    cc = [(_frame_of(e), e[3].split(": ")[1]) for e in events if e[2] == "cc"]
+    lost = result.per_frame["track_lost"]
+    flips = [k for k in range(len(lost)) if lost[k] != (k > 0 and lost[k - 1])]
+    assert [k for k, what in cc if what.startswith("track")] == flips and flips
+    assert [k for k, what in cc if what.startswith("commit")] == [result.extras["commit_frame"]]
+    for m in range(log.scenario.network.nodes):
+        ests = [codec.decode(r.schema, r.data) for r in log.messages([topics.estimate(m)])]
+        counts = [(0, 0)] + [(e.track_losses, e.acquisitions) for e in ests]
+        grew = [e.frame for e, a, b in zip(ests, counts, counts[1:], strict=False) if a != b]
+        own = [_frame_of(e) for e in events if e[2] == f"node/{m}" and "the target" in e[3]]
+        assert own == grew
+    assert any("acquired the target" in e[3] for e in events)
 
 
 def test_foxglove_reader_refuses_a_layout_path_that_does_not_resolve(

@@ -2,6 +2,7 @@
 commit frame, convergence at 5 % and 1 dB; the summary carries every key the README
 documents; the recorded metrics round-trip; a long run is finite and warning-free."""
 
+import dataclasses
 import math
 import re
 from pathlib import Path
@@ -38,12 +39,13 @@ def _truth(target=(100.0, 200.0), velocity=(10.0, 0.0)) -> FrameTruth:
         sinr=np.array([[4.0, 1.0, 2.0], [3.0, 1.0, 0.5]]),
         chosen_sinr=np.array([4.0, 1.0]),
         collided=np.array([False, False]),
+        beam_gain=np.ones(2),
     )
 
 
 def _state(position=(100.0, 200.0), velocity=(10.0, 0.0), cov=None) -> TrackState:
     cov = np.diag([4.0, 9.0, 1.0, 0.25]) if cov is None else cov
-    return TrackState(0, position, velocity, tuple(np.ravel(cov)), 2, (0, 0))
+    return TrackState(0, position, velocity, tuple(np.ravel(cov)), 2)
 
 
 def _est(node: int, detected: bool) -> NodeEstimate:
@@ -85,6 +87,9 @@ def test_frame_metrics_diagnostics():
     m = frame_metrics(scen, _truth(), ests, far, [], [0, 1])
     assert m["track_lost"] is True and m["commit"] is False
     assert m["feedback_values"] == 0 and m["channels"] == [0, 1]
+    searching = [ests[0], dataclasses.replace(ests[1], dwell_mode="search")]
+    m = frame_metrics(scen, _truth(), searching, _state(), [], [0, 1])
+    assert m["nodes_lost"] == [False, True] and m["track_lost"] is True
 
 
 def _per_frame(commit_at=None, frames=300, good_from=0, nees_value=1.0):

@@ -37,6 +37,7 @@ from crn_hil.policies.base import (
     NodeHalf,
     Param,
     PolicySetup,
+    TruthAhead,
     commit_notices,
     inbox_of_kind,
 )
@@ -339,7 +340,7 @@ class ExplorationCoordinatorHalf(CoordinatorHalf):
         frame: int,
         estimates: Sequence[NodeEstimate],
         state: TrackState,
-        true_sinr_next: np.ndarray | None = None,
+        truth_next: TruthAhead | None = None,
     ) -> list[Feedback]:
         if self.committed is not None:
             return self.after_commit(frame, estimates, state)

@@ -102,9 +102,8 @@ def gate_half_width_m(scenario: Scenario) -> float:
 
 def node_lost(estimate: NodeEstimate) -> bool:
     """The node's own loss flag: True when it aimed this frame's gate and beam by its search
-    pattern, having lost the target (``dwell_mode == "search"``); False for an estimate
-    that carries no dwell mode."""
-    return getattr(estimate, "dwell_mode", "track") == "search"
+    pattern, having lost the target (``dwell_mode == "search"``)."""
+    return estimate.dwell_mode == "search"
 
 
 def nees(state: TrackState, truth: FrameTruth) -> float | None:

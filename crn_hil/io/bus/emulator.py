@@ -21,6 +21,7 @@ from crn_hil.io.bus.protocol import (
 from crn_hil.io.bus.transport import BusMessage, Transport
 from crn_hil.io.bus.validation import Inbound
 from crn_hil.io.log import codec, topics
+from crn_hil.messages import NodeCommand
 from crn_hil.rf.interference import InterferenceSource
 from crn_hil.run.emulator import EmulatorActor, EmulatorStep
 
@@ -37,7 +38,7 @@ class _EmulatorLoop:
         self.sel_keys = {ctx.ctl(f"node/{m}/select"): m for m in range(m_count)}
         self.iq_keys = [ctx.key(topics.iq(m)) for m in range(m_count)]
         self.emitted_key, self.truth_key = ctx.ctl("emitted"), ctx.ctl("true_sinr")
-        self.sel: dict[int, dict[int, int]] = {}  # frame -> node -> channel
+        self.sel: dict[int, dict[int, NodeCommand]] = {}  # frame -> node -> command
         self.rel: dict[int, dict] = {}  # frame -> the CC's release header
         self.dead: set[int] = set()
         self.gone: set[int] = set()  # the dropped nodes whose liveliness token went
@@ -62,8 +63,9 @@ class _EmulatorLoop:
         if m is not None and m in self.dead:  # dropped for the run: its choice is not used
             return False
         if m is not None:
-            self.sel.setdefault(d["frame"], {})[m] = d["channel"]
-            self.last_choice[d["frame"]] = (time.monotonic(), m)
+            k, gate, pointing = d["frame"], int(d["gate"]), float(d["pointing"])
+            self.sel.setdefault(k, {})[m] = NodeCommand(k, m, int(d["channel"]), gate, pointing)
+            self.last_choice[k] = (time.monotonic(), m)
         elif msg.key == self.rel_key:
             self.rel[d["frame"]] = d
             self.rel_at[d["frame"]] = time.monotonic()
@@ -93,8 +95,8 @@ class _EmulatorLoop:
             self.last_choice[self.k] = (time.monotonic(), m)
         self.dead.add(m)
 
-    def _choices(self, k: int) -> list[int | None] | None:
-        """Frame k's channel per node (None: dropped), or None while a live node may still
+    def _choices(self, k: int) -> list[NodeCommand | None] | None:
+        """Frame k's command per node (None: dropped), or None while a live node may still
         choose within the per-frame timeout."""
         have = self.sel.get(k, {})
         silent = [m for m in range(self.ctx.nodes) if m not in have and m not in self.dead]
@@ -115,8 +117,8 @@ class _EmulatorLoop:
             choices = self._choices(k)
             if choices is None:
                 break
-            released = self.rel.pop(k)
-            step = self.emu.step(k, choices, released["gates"], released["pointing"])
+            self.rel.pop(k)
+            step = self.emu.step(k, choices)
             self.sel.pop(k, None)
             self._emit(k, step)
             self.k, self.wait_since = k + 1, None
@@ -134,7 +136,7 @@ class _EmulatorLoop:
         out, t = step.output, self.t
         for block in out.blocks:
             t.publish(self.iq_keys[block.node], codec.encode(block))
-        self._put_truth(k + 1, step.true_sinr_next)
+        self._put_truth(k + 1, step.truth_next)
         emitted = {"frame": k, "dropped": sorted(self.dead), "gone": sorted(self.gone)}
         emitted |= self._waited(k)
         t.publish(self.emitted_key, js(emitted))
@@ -143,11 +145,13 @@ class _EmulatorLoop:
         t.publish(self.ctx.key(topics.TAPE), codec.encode(out.tape))
         t.publish(self.ctx.key(topics.TRUTH), codec.encode(out.truth))
 
-    def _put_truth(self, j: int, sinr) -> None:
-        """Frame j's true SINR to the CC, if the policy needs it (``sinr`` is None if not)."""
-        if sinr is None:
+    def _put_truth(self, j: int, truth) -> None:
+        """Frame j's truth to the CC, if the policy needs it (``truth`` is None if not)."""
+        if truth is None:
             return
+        sinr = truth.sinr
         payload = {"frame": j, "shape": list(sinr.shape), "sinr": [float(x) for x in sinr.ravel()]}
+        payload["target_m"] = [float(v) for v in truth.target_m]
         self.t.publish(self.truth_key, js(payload))
 
 

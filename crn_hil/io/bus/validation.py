@@ -31,6 +31,7 @@ import numpy as np
 from crn_hil.io.bus.protocol import Presence, RunContext
 from crn_hil.io.bus.transport import BusMessage
 from crn_hil.io.log import codec, topics
+from crn_hil.messages import DWELL_MODES
 from crn_hil.rf.radar_equation import SUBARRAYS
 
 MAX_CONTROL_BYTES = 1 << 20  # the largest control message (the oracle's M x N SINR) is ~40 kB
@@ -80,14 +81,19 @@ def _node_set(v: Any, ctx: RunContext) -> bool:
     return _node_list(v, ctx) and len(set(v)) == len(v)
 
 
-def _gates(v: Any, ctx: RunContext) -> bool:
-    top = ctx.scenario.pri_samples - ctx.scenario.radar.gate_samples
-    return type(v) is list and len(v) == ctx.nodes and all(_int(g) and 0 <= g <= top for g in v)
+def _gate(v: Any, ctx: RunContext) -> bool:
+    """A gate start (fast-time sample) whose gate fits in the PRI."""
+    return _int(v) and 0 <= v <= ctx.scenario.pri_samples - ctx.scenario.radar.gate_samples
 
 
-def _angles(v: Any, ctx: RunContext) -> bool:
-    """One finite angle per node (rad)."""
-    return type(v) is list and len(v) == ctx.nodes and all(_real(a) for a in v)
+def _angle(v: Any, ctx: RunContext) -> bool:
+    """A finite angle (rad)."""
+    return _real(v)
+
+
+def _position(v: Any, ctx: RunContext) -> bool:
+    """A finite (x, y) in m."""
+    return type(v) is list and len(v) == 2 and all(_real(x) for x in v)
 
 
 def _node(v: Any, ctx: RunContext) -> bool:
@@ -137,11 +143,11 @@ def _counts(v: Any, ctx: RunContext) -> bool:
 
 #: every control message (``crn/<run>/ctl/<name>``) and its fields. A message with a field
 #: missing or one not listed is rejected: a loop that sends a new field adds its check here
-#: (as the release's beam pointing, ``"pointing": _angles``).
+#: (as a node's command, ``select``, carries its gate and its beam).
 CONTROL_FIELDS: dict[str, dict[str, Check]] = {
     "start": {"frames": _all_frames},
-    "release": {"frame": _frame, "gates": _gates, "feedback": _node_list, "pointing": _angles},
-    "select": {"frame": _frame, "channel": _channel},
+    "release": {"frame": _frame, "feedback": _node_list},
+    "select": {"frame": _frame, "channel": _channel, "gate": _gate, "pointing": _angle},
     "emitted": {
         "frame": _frame,
         "dropped": _node_set,
@@ -150,7 +156,7 @@ CONTROL_FIELDS: dict[str, dict[str, Check]] = {
         "waited_for": _optional_node,
     },
     "dropped": {"frame": _frame, "node": _node, "reason": _drop_reason},
-    "true_sinr": {"frame": _frame, "shape": _mn_shape, "sinr": _mn_finite},
+    "true_sinr": {"frame": _frame, "shape": _mn_shape, "sinr": _mn_finite, "target_m": _position},
     "frame_done": {
         "frame": _frame,
         "missing": _node_set,
@@ -233,6 +239,7 @@ def _iq(b: Any, d: _Dims, m: int) -> list[str]:
     bad = [] if b.node == m else ["node"]
     bad += [] if d.channel(b.channel) else ["channel"]
     bad += [] if _int(b.gate_start) and 0 <= b.gate_start <= d.top_gate else ["gate_start"]
+    bad += [] if _real(b.pointing_rad) else ["pointing_rad"]
     bad += [] if _shape(b.cube, d.cube) else ["cube shape"]
     bad += [] if _shape(b.listen, d.listen) else ["listen shape"]
     scales = (b.cube_scale, b.listen_scale)
@@ -249,7 +256,12 @@ def _estimate(e: Any, d: _Dims, m: int) -> list[str]:
     bad += [] if _real(e.noise_power_w) and e.noise_power_w >= 0 else ["noise_power_w"]
     sensed = e.sensed_power_w
     ok = len(sensed) == d.channels and all(_real(x) and x >= 0 for x in sensed)
-    return bad + ([] if ok else ["sensed_power_w"])
+    bad += [] if ok else ["sensed_power_w"]
+    bad += [] if _int(e.gate_start) and 0 <= e.gate_start <= d.top_gate else ["gate_start"]
+    bad += [] if _real(e.pointing_rad) else ["pointing_rad"]
+    bad += [] if e.dwell_mode in DWELL_MODES else ["dwell_mode"]
+    counts = (e.track_losses, e.acquisitions)
+    return bad + ([] if all(_int(c) and c >= 0 for c in counts) else ["track counts"])
 
 
 def _feedback(f: Any, d: _Dims, m: int) -> list[str]:
@@ -263,10 +275,7 @@ def _feedback(f: Any, d: _Dims, m: int) -> list[str]:
 def _state(s: Any, d: _Dims, m: int) -> list[str]:
     bad = [] if _finite(s.position_m, (2,)) and _finite(s.velocity_mps, (2,)) else ["state"]
     bad += [] if _finite(s.covariance, (16,)) else ["covariance"]
-    bad += [] if _int(s.detections) and 0 <= s.detections <= d.nodes else ["detections"]
-    gates = s.next_gates
-    ok = len(gates) == d.nodes and all(_int(g) and 0 <= g <= d.top_gate for g in gates)
-    return bad + ([] if ok else ["next_gates"])
+    return bad + ([] if _int(s.detections) and 0 <= s.detections <= d.nodes else ["detections"])
 
 
 def _tape(t: Any, d: _Dims, m: int) -> list[str]:
@@ -281,6 +290,7 @@ def _truth(t: Any, d: _Dims, m: int) -> list[str]:
     ok = _finite(t.target_m, two) and _finite(t.target_velocity_mps, two)
     ok = ok and _finite(t.ranges_m, per_node) and _finite(t.chosen_sinr, per_node)
     ok = ok and _finite(t.sinr, (d.nodes, d.channels)) and _shape(t.collided, per_node)
+    ok = ok and _finite(t.beam_gain, per_node)
     return [] if ok else ["arrays"]
 
 

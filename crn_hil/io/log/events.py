@@ -13,8 +13,9 @@ The events, in the order a frame lists them:
   notice); the text names the matching of the frame's ``etc-list`` of one matching;
 * **track lost / re-acquired**: the metrics' ``track_lost`` (the CC's error beyond the
   range gate, or a node lost its own track), with the error and the nodes lost;
-* **node lost / (re-)acquired the target**: a node's own track (``_own_track``), read from
-  an estimate field that not every recording has; none without it;
+* **node lost / acquired / re-acquired the target**: a node's own track, from the counts
+  its estimates carry (``track_losses``, ``acquisitions``: the node's own bookkeeping),
+  each time one grows;
 * **dropped** / **timed out** / **back**: a node the CC dropped for the rest of the run
   (``dropped``: the bus's bookkeeping, with why), and a node whose IQ block is in the frame
   but whose estimate the CC did not fuse, and the frame it is fused again;
@@ -58,14 +59,15 @@ class Event:
 class EventState:
     """What the events of the next frame depend on: the commit, the nodes timed out and
     those missing the target (since which frame), the nodes dropped for the run, whether
-    the fused track was lost (since when) and each node's own track."""
+    the fused track was lost (since when) and each node's own track: its counts of losses
+    and acquisitions so far, and the frame it lost the target in (None while it tracks)."""
 
     committed: bool = False
     timed_out: Mapping[int, int] = field(default_factory=dict)
     dropped: frozenset[int] = frozenset()
     missing: Mapping[int, int] = field(default_factory=dict)
     track_lost_since: int | None = None
-    own_track: Mapping[int, str] = field(default_factory=dict)
+    own_track: Mapping[int, tuple[int, int, int | None]] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -141,8 +143,9 @@ def _track(
     error = f"the CC is {float(metrics['position_error_m']):.0f} m off the target"
     if lost:
         searching = [m for m, x in enumerate(metrics.get("nodes_lost", ())) if x]
-        said = f", node {_listed(searching)} searching" if searching else ""
-        out.append(Event(WARNING, "cc", f"frame {frame}: track lost: {error}{said}"))
+        # with no node searching, the metric says the CC's error is beyond the range gate
+        why = f"node {_listed(searching)} searching ({error})" if searching else error
+        out.append(Event(WARNING, "cc", f"frame {frame}: track lost: {why}"))
         return frame
     text = f"frame {frame}: track re-acquired after {_frames(frame - lost_since)} lost: {error}"
     out.append(Event(INFO, "cc", text))
@@ -150,24 +153,31 @@ def _track(
 
 
 def _own_tracks(
-    before: Mapping[int, str], frame: int, fused: Sequence[NodeEstimate], out: list[Event]
-) -> Mapping[int, str]:
-    """Each node's own track: ``track``, ``search`` (never tracked yet) or ``lost`` (searching
-    after it tracked), with an event when it is lost, acquired or re-acquired."""
+    before: Mapping[int, tuple[int, int, int | None]],
+    frame: int,
+    fused: Sequence[NodeEstimate],
+    out: list[Event],
+) -> Mapping[int, tuple[int, int, int | None]]:
+    """Each node's own track: an event when its count of losses grows (it searches from
+    the next frame on) or its count of acquisitions does (``acquired`` if it never lost the
+    target: it started searching; else ``re-acquired``, after how long)."""
     now = dict(before)
     for e in fused:
-        mode, was = _own_track(e), now.get(e.node)
-        if mode == "search" and was in ("track", "lost"):
-            now[e.node] = "lost"
-            if was == "track":
-                out.append(Event(WARNING, f"node/{e.node}", f"frame {frame}: lost the target"))
-        elif mode == "track" and was != "track":
-            now[e.node] = "track"
-            if was is not None:
-                what = "re-acquired" if was == "lost" else "acquired"
-                out.append(Event(INFO, f"node/{e.node}", f"frame {frame}: {what} the target"))
-        elif mode is not None and was is None:
-            now[e.node] = mode
+        losses, acquisitions, lost_at = now.get(e.node, (0, 0, None))
+        name = f"node/{e.node}"
+        if e.track_losses > losses:
+            out.append(Event(WARNING, name, f"frame {frame}: lost the target (its own track)"))
+            lost_at = frame
+        if e.acquisitions > acquisitions:
+            text = f"frame {frame}: acquired the target"
+            if e.track_losses:
+                # both counts grow at once only after frames without its estimate
+                gap = lost_at is None or lost_at == frame
+                since = "" if gap else f" after {_frames(frame - lost_at)} searching"
+                text = f"frame {frame}: re-acquired the target{since}"
+            out.append(Event(INFO, name, text))
+            lost_at = None
+        now[e.node] = (e.track_losses, e.acquisitions, lost_at)
     return now
 
 
@@ -252,11 +262,3 @@ def _listed(nodes: Sequence[int]) -> str:
 
 def _frames(n: int) -> str:
     return f"{n} frame" if n == 1 else f"{n} frames"
-
-
-# -- hook: a field that recordings of newer runs carry ------------------------------------
-def _own_track(estimate: NodeEstimate) -> str | None:
-    """A node's own track, ``track`` or ``search`` (the estimate's ``dwell_mode``), if known
-    (a ``cue`` dwell keeps the mode it had)."""
-    mode = getattr(estimate, "dwell_mode", None)
-    return mode if mode in ("track", "search") else None

@@ -2,11 +2,12 @@
 
 ``foxglove_layout(nodes)`` builds the views of a run with ``nodes`` nodes: the 3D scene and
 node 0's range-Doppler map; plots of SINR and channel per node, F_a, regret and position
-error; a State Transitions panel of each node's state and channel; the Log panel of the
-events. A recording with views holds it as the metadata record ``foxglove.layout`` (one key,
-``""``, whose value is the layout's JSON), the record foxglove-sdk's ``MCAPWriter.
-write_layout`` writes; ``layouts/make_layouts.py`` writes the same layout for the default
-scenario into ``layouts/``.
+error; a State Transitions panel of each node's state, dwell mode (where it aimed: its own
+track, its search, a cue) and channel; the Log panel of the events. A recording with views
+holds it as the metadata record ``foxglove.layout`` (one key, ``""``, whose value is the
+layout's JSON), the record foxglove-sdk's ``MCAPWriter.write_layout`` writes;
+``layouts/make_layouts.py`` writes the same layout for the default scenario into
+``layouts/``.
 """
 
 from __future__ import annotations
@@ -19,6 +20,8 @@ from crn_hil.io.log import topics
 
 LAYOUT_METADATA_NAME = "foxglove.layout"
 LAYOUT_KEY = ""
+#: the State Transitions panel's series per node: (plot-scalar field, label)
+NODE_SERIES = (("node_state", "state"), ("dwell_mode", "aim"), ("channel", "channel"))
 
 
 def _scalar(field: str) -> str:
@@ -81,10 +84,10 @@ def _event_column(nodes: range) -> Any:
     series = [
         fl.StateTransitionsSeries(value=_scalar(f"{field}[{m}]"), label=f"node {m} {what}")
         for m in nodes
-        for field, what in (("node_state", "state"), ("channel", "channel"))
+        for field, what in NODE_SERIES
     ]
     states = fl.StateTransitionsPanel(
-        title="node state and channel", config=fl.StateTransitionsConfig(paths=series)
+        title="node state, aim and channel", config=fl.StateTransitionsConfig(paths=series)
     )
     log = fl.LogPanel(title="events", config=fl.LogConfig(topic_to_render=topics.EVENTS))
     return fl.SplitContainer(

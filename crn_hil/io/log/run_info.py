@@ -24,8 +24,10 @@ from crn_hil.errors import RecordingError
 from crn_hil.io.log.wire import compact_json
 from crn_hil.scenario import Scenario
 
-#: 2: the target path in /truth/geometry; angles off the beam. 3: Unix-epoch log times from
-#: the scenario's [run] start_time, the Foxglove layout record, the /viz/events topic
+#: 2: the target path in /truth/geometry; angles off the beam. 3: each node aims its own gate
+#: and beam (the pointing in the IQ block and the estimate, with the node's dwell mode and
+#: track losses), the CC's state carries no gates, the truth the beam gains; Unix-epoch log
+#: times from the scenario's [run] start_time, the Foxglove layout record, /viz/events
 FORMAT = "crn-hil-mcap/3"
 RUN_METADATA_NAME = "crn-hil.run"
 BUS_METADATA_NAME = "crn-hil.bus"  # the bus recorder's report: frames, missing nodes, senders

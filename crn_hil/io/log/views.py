@@ -192,6 +192,7 @@ class ScalarView:
             "detected": [bool(e.detected) for e in estimates],
             "collided": [bool(c) for c in truth.collided],
             "node_state": list(node_state),
+            "dwell_mode": [e.dwell_mode or None for e in estimates],
             "sinr_est_db": [
                 float(e.sinr_db) if e.sinr_db is not None and e.detected else None
                 for e in estimates
