@@ -32,11 +32,13 @@ from pathlib import Path
 
 import pytest
 import test_distributed as dist
+from log_events import recorded_events
 from netns_hosts import ADDRESSES, Hosts, cannot_make_namespaces, sweep_stale
 from proc_scan import inet_sockets
 
 from crn_hil.io.log import topics
 from crn_hil.io.log.diff import first_difference
+from crn_hil.io.log.events import ERROR
 from crn_hil.io.log.reader import bus_report, open_run_log
 
 HERE = Path(__file__).parent
@@ -338,6 +340,9 @@ def test_across_hosts_a_permanent_cut_goes_on_without_the_node(run, hosts, tmp_p
     log = open_run_log(run.out)
     assert log.scan().complete and rep["frames_recorded"] == str(frames)
     assert log.topic_stats[topics.estimate(1)].messages == k  # every one before the drop
+    errors = [(e.name, e.message) for e in recorded_events(run.out) if e.level == ERROR]
+    said = f"frame {k}: dropped for the rest of the run (its liveliness token went)"
+    assert errors == [("node/1", said + ", the CC went on without its estimate")]
     ref = dist._inproc_log(tmp_path / "inproc.mcap", POLICY, frames)
     diff = first_difference(ref, run.out)
     assert diff is not None and diff.frame == k, diff  # every frame before the drop is equal

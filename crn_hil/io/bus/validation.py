@@ -113,6 +113,12 @@ def _drop_reason(v: Any, ctx: RunContext) -> bool:
     return v in DROP_REASONS
 
 
+def _drops(v: Any, ctx: RunContext) -> bool:
+    """{node as a string: why it was dropped}."""
+    nodes = {str(m) for m in range(ctx.nodes)}
+    return type(v) is dict and all(k in nodes and _drop_reason(r, ctx) for k, r in v.items())
+
+
 def _mn_shape(v: Any, ctx: RunContext) -> bool:
     return v == [ctx.nodes, ctx.scenario.channels.count]
 
@@ -158,6 +164,7 @@ CONTROL_FIELDS: dict[str, dict[str, Check]] = {
         "held_s": _seconds,
         "held_by": _optional_node,
         "fused": _node_set,
+        "dropped": _drops,
         "feedback": _node_list,
     },
     "written": {"frames": _frame_count},
