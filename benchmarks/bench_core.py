@@ -16,7 +16,7 @@ import statistics
 import time
 
 from crn_hil.run.engine import run_trial
-from crn_hil.scenario import load_scenario
+from crn_hil.scenario_files import load_scenario
 
 
 def main() -> None:

@@ -20,7 +20,7 @@ import numpy as np
 from crn_hil.rf.geometry import make_geometry
 from crn_hil.rf.interference import SynthesizedInterference, true_echo_power
 from crn_hil.rf.radar_equation import processing_gain
-from crn_hil.scenario import load_scenario
+from crn_hil.scenario_files import load_scenario
 
 
 def main() -> None:

@@ -20,7 +20,7 @@ from crn_hil.rf.emulator import Emulator
 from crn_hil.rf.interference import SynthesizedInterference
 from crn_hil.run.coordinator import Coordinator
 from crn_hil.run.node import Node
-from crn_hil.scenario import load_scenario
+from crn_hil.scenario_files import load_scenario
 from crn_hil.tracking.local import LocalTrack
 
 SPENT: dict[str, float] = defaultdict(float)

@@ -16,7 +16,7 @@ from collections import defaultdict
 import numpy as np
 
 from crn_hil.dsp.detection_roc import measure_roc
-from crn_hil.scenario import load_scenario
+from crn_hil.scenario_files import load_scenario
 
 
 def main() -> None:

@@ -18,7 +18,7 @@ import numpy as np
 
 from crn_hil.policies.etc_exploration import LIST_KIND
 from crn_hil.run.engine import run_trial
-from crn_hil.scenario import load_scenario
+from crn_hil.scenario_files import load_scenario
 
 
 class Watch:

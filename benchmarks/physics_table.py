@@ -27,7 +27,7 @@ from crn_hil.rf import antenna
 from crn_hil.rf.geometry import make_geometry
 from crn_hil.rf.radar_equation import processing_gain, range_crb_m, sin_angle_crb, velocity_crb_mps
 from crn_hil.run.engine import run_trial
-from crn_hil.scenario import load_scenario
+from crn_hil.scenario_files import load_scenario
 
 BINS_DB = ((-90, 10), (10, 13), (13, 16), (16, 20), (20, 30), (30, 40), (40, 90), (13, 90))
 

@@ -20,7 +20,7 @@ import argparse
 import numpy as np
 
 from crn_hil.run.engine import run_trial
-from crn_hil.scenario import load_scenario
+from crn_hil.scenario_files import load_scenario
 
 
 class NodeTracks:

@@ -466,25 +466,3 @@ def scenario_from_dict(data: dict[str, Any], name: str = "custom") -> Scenario:
     scenario = Scenario(name=name, **kwargs)
     _cross_checks(scenario)
     return scenario
-
-
-#: defined in ``crn_hil.scenario_files`` (reading and writing scenario files), reachable from
-#: here too: ``from crn_hil.scenario import load_scenario`` (a lazy attribute, no import cycle)
-_FILE_API = (
-    "PROFILE_PACKAGE",
-    "MAX_FILE_BYTES",
-    "load_scenario",
-    "profile_shadows",
-    "read_toml",
-    "resolve_scenario_path",
-    "scenario_to_toml",
-    "shipped_profiles",
-)
-
-
-def __getattr__(name: str) -> Any:
-    if name in _FILE_API:
-        from crn_hil import scenario_files
-
-        return getattr(scenario_files, name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

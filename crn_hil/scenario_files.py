@@ -18,7 +18,7 @@ from typing import Any
 import tomli_w
 
 from crn_hil.errors import CrnHilError, ScenarioError
-from crn_hil.io.files import read_regular
+from crn_hil.files import read_regular
 from crn_hil.scenario import Scenario, scenario_from_dict
 
 MAX_FILE_BYTES = 1 << 20  # a scenario, study or recipe file is a few kB

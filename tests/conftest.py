@@ -1,6 +1,6 @@
 import pytest
 
-from crn_hil.scenario import load_scenario
+from crn_hil.scenario_files import load_scenario
 
 
 @pytest.fixture(scope="session")

@@ -11,7 +11,7 @@ import numpy as np
 from sigmf import SigMFFile
 
 from crn_hil.rf.channeliser import ChannelBank
-from crn_hil.scenario import load_scenario, scenario_to_toml
+from crn_hil.scenario_files import load_scenario, scenario_to_toml
 from crn_hil.seeding import keyed_rng
 
 FS = 120e6  # wideband capture rate: 6 channel widths, the quick profile's 5 channels inside

@@ -21,6 +21,7 @@ from log_events import recorded_events
 from proc_scan import descendants, tcp_sockets, unix_sockets
 
 from crn_hil.errors import TransportError
+from crn_hil.files import part_path
 from crn_hil.io.bus import protocol
 from crn_hil.io.bus.coordinator import run_coordinator
 from crn_hil.io.bus.emulator import run_emulator
@@ -28,7 +29,6 @@ from crn_hil.io.bus.node import run_node
 from crn_hil.io.bus.processes import record_distributed
 from crn_hil.io.bus.recorder import run_recorder
 from crn_hil.io.bus.transport import InprocHub, free_port, key_matches, session_config
-from crn_hil.io.files import part_path
 from crn_hil.io.log import topics
 from crn_hil.io.log.diff import first_difference
 from crn_hil.io.log.events import DROP_REASONS, ERROR
@@ -40,7 +40,7 @@ from crn_hil.io.log.writer import RunLogWriter
 from crn_hil.policies import policy_ids, resolve_params
 from crn_hil.rf.geometry import make_geometry
 from crn_hil.run.engine import run_trial
-from crn_hil.scenario import load_scenario
+from crn_hil.scenario_files import load_scenario
 
 SEED = 4
 FRAMES = 15

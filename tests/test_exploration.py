@@ -20,7 +20,7 @@ from crn_hil.policies.etc_exploration import (
 from crn_hil.policies.matching import best_matching, utility
 from crn_hil.run.engine import run_trial
 from crn_hil.run.setup import RunSetup
-from crn_hil.scenario import load_scenario
+from crn_hil.scenario_files import load_scenario
 
 
 @pytest.fixture(scope="module")

@@ -17,7 +17,7 @@ from click.testing import CliRunner
 
 from crn_hil.cli.main import cli
 from crn_hil.errors import RecordingError
-from crn_hil.io.files import atomic_output, check_outputs, part_path, write_atomic
+from crn_hil.files import atomic_output, check_outputs, part_path, write_atomic
 from crn_hil.io.log.parse import RecordScanner, layout
 from crn_hil.io.log.reader import open_run_log
 from crn_hil.io.log.recover import frame_ranges, recover

@@ -26,7 +26,8 @@ from crn_hil.errors import CrnHilError, ScenarioError
 from crn_hil.io.log.parse import layout
 from crn_hil.io.log.reader import open_run_log
 from crn_hil.io.log.recover import recover
-from crn_hil.scenario import SECTIONS, Scenario, load_scenario, scenario_from_dict
+from crn_hil.scenario import SECTIONS, Scenario, scenario_from_dict
+from crn_hil.scenario_files import load_scenario
 
 BASE = Path(__file__).parent / "corpus" / "mcap" / "base.mcap"
 QUICK = Path(__file__).parents[1] / "recorders" / "quick.toml"
@@ -81,7 +82,7 @@ def _round_trips(s: Scenario, work: Path) -> None:
 
 
 def _to_toml(s: Scenario) -> str:
-    from crn_hil.scenario import scenario_to_toml
+    from crn_hil.scenario_files import scenario_to_toml
 
     return scenario_to_toml(s)
 

@@ -25,7 +25,7 @@ from crn_hil.run.metrics import (
     run_level,
 )
 from crn_hil.run.summary import build_summary
-from crn_hil.scenario import load_scenario
+from crn_hil.scenario_files import load_scenario
 
 README = Path(__file__).resolve().parents[1] / "README.md"
 

@@ -21,7 +21,8 @@ from crn_hil.rf.radar_equation import (
 )
 from crn_hil.rf.waveform import delayed_pulses
 from crn_hil.run.engine import run_trial
-from crn_hil.scenario import load_scenario, scenario_from_dict
+from crn_hil.scenario import scenario_from_dict
+from crn_hil.scenario_files import load_scenario
 
 
 class _Collect:

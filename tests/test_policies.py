@@ -303,7 +303,7 @@ def test_out_of_range_parameters_are_policy_errors(policy, key, value):
 def test_tolerance_reaches_the_elimination(monkeypatch):
     """The ``tolerance`` parameter is what the CC's elimination step is called with."""
     import crn_hil.policies.etc_exploration as etc
-    from crn_hil.scenario import load_scenario
+    from crn_hil.scenario_files import load_scenario
 
     seen = []
     real = etc.eliminate

@@ -8,7 +8,7 @@ from click.testing import CliRunner
 
 from crn_hil.cli.main import cli
 from crn_hil.errors import ScenarioError
-from crn_hil.scenario import (
+from crn_hil.scenario_files import (
     load_scenario,
     profile_shadows,
     resolve_scenario_path,

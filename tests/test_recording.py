@@ -16,7 +16,7 @@ from click.testing import CliRunner
 
 from crn_hil.cli.main import cli
 from crn_hil.errors import RecordingError
-from crn_hil.io.files import part_path
+from crn_hil.files import part_path
 from crn_hil.io.log import catalog, codec, topics
 from crn_hil.io.log.codec import FrameMetrics
 from crn_hil.io.log.frame_writer import FrameLogger
@@ -30,7 +30,7 @@ from crn_hil.rf.emulator import FrameTruth
 from crn_hil.rf.geometry import Geometry, make_geometry
 from crn_hil.rf.interference import TapeFrame
 from crn_hil.run.engine import run_trial
-from crn_hil.scenario import load_scenario
+from crn_hil.scenario_files import load_scenario
 
 SEED = 3
 POLICY = "random"

@@ -22,7 +22,7 @@ from crn_hil.io.log.writer import RunLogWriter
 from crn_hil.policies import policy_ids, resolve_params
 from crn_hil.rf.geometry import make_geometry
 from crn_hil.run.engine import run_trial
-from crn_hil.scenario import load_scenario
+from crn_hil.scenario_files import load_scenario
 
 FRAMES = 24
 SEED = 5

@@ -14,7 +14,7 @@ from crn_hil.cli.main import cli
 from crn_hil.dsp.detection_roc import measure_roc
 from crn_hil.run.simulation import simulate_trials
 from crn_hil.run.summary import build_summary, write_summary
-from crn_hil.scenario import load_scenario
+from crn_hil.scenario_files import load_scenario
 from crn_hil.study import plots
 from crn_hil.study.report import FIGURES
 from crn_hil.study.stats import (

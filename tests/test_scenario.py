@@ -1,7 +1,8 @@
 import pytest
 
 from crn_hil.errors import ScenarioError
-from crn_hil.scenario import Scenario, load_scenario, scenario_from_dict, scenario_to_toml
+from crn_hil.scenario import Scenario, scenario_from_dict
+from crn_hil.scenario_files import load_scenario, scenario_to_toml
 
 
 def test_profiles_load_and_default_is_the_paper():

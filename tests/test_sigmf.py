@@ -41,7 +41,7 @@ from crn_hil.rf.geometry import make_geometry
 from crn_hil.rf.interference import true_echo_power
 from crn_hil.rf.radar_equation import reference_gain
 from crn_hil.run.engine import run_trial
-from crn_hil.scenario import load_scenario
+from crn_hil.scenario_files import load_scenario
 
 
 @pytest.fixture(scope="module")
@@ -394,7 +394,7 @@ def test_export_is_deterministic_and_never_overwrites(recording, tmp_path):
 _TAPE_HASH = """
 import dataclasses, hashlib, numpy as np
 from crn_hil.rf.capture import CaptureStream, CapturedInterference
-from crn_hil.scenario import load_scenario
+from crn_hil.scenario_files import load_scenario
 s = load_scenario("quick").with_frames(2)
 s = dataclasses.replace(s, radar=dataclasses.replace(s.radar, frame_pulses=12, dwell_pulses=8))
 fc = (s.centre_hz(0) + s.centre_hz(4)) / 2

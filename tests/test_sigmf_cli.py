@@ -30,7 +30,7 @@ from crn_hil.io.log import topics
 from crn_hil.io.log.diff import first_difference
 from crn_hil.io.log.reader import open_run_log
 from crn_hil.io.sigmf_files.export import read_frames
-from crn_hil.scenario import scenario_to_toml
+from crn_hil.scenario_files import scenario_to_toml
 
 FRAMES = 24
 

@@ -20,7 +20,7 @@ from sigmf_captures import (
 )
 
 from crn_hil.cli.main import cli
-from crn_hil.scenario import scenario_to_toml
+from crn_hil.scenario_files import scenario_to_toml
 
 
 def _meta(path: Path, **fields) -> None:

@@ -12,7 +12,8 @@ from crn_hil.rf.geometry import Geometry, make_geometry
 from crn_hil.rf.interference import SynthesizedInterference, true_echo_power
 from crn_hil.rf.radar_equation import processing_gain
 from crn_hil.run.engine import run_trial
-from crn_hil.scenario import load_scenario, scenario_from_dict, scenario_to_toml
+from crn_hil.scenario import scenario_from_dict
+from crn_hil.scenario_files import load_scenario, scenario_to_toml
 from crn_hil.trajectory import PathError, TargetPath
 
 SQUARE = [[1500.0, 1500.0], [8500.0, 1500.0], [8500.0, 8500.0], [1500.0, 8500.0]]

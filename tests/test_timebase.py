@@ -12,7 +12,8 @@ from crn_hil.cli.main import cli
 from crn_hil.errors import ScenarioError
 from crn_hil.io.log import topics
 from crn_hil.io.log.reader import open_run_log
-from crn_hil.scenario import load_scenario, scenario_from_dict, scenario_to_toml
+from crn_hil.scenario import scenario_from_dict
+from crn_hil.scenario_files import load_scenario, scenario_to_toml
 from crn_hil.timebase import DEFAULT_START_TIME, unix_ns, utc_of_ns
 
 JAN_2024_NS = 1_704_067_200 * 10**9  # 2024-01-01T00:00:00Z

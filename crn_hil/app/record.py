@@ -25,7 +25,7 @@ from typing import TYPE_CHECKING, Any
 
 from crn_hil.app.interference import META_KEY, planned_capture, summary_record
 from crn_hil.errors import RecordingError
-from crn_hil.io.files import check_outputs
+from crn_hil.files import check_outputs
 from crn_hil.io.log.frame_writer import FrameLogger
 from crn_hil.io.log.run_info import make_run_info
 from crn_hil.io.log.writer import DEFAULT_CHUNK_SIZE, RunLogWriter

@@ -22,7 +22,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from crn_hil.errors import PolicyError, RecordingError, TransportError
-from crn_hil.io.files import check_outputs
+from crn_hil.files import check_outputs
 
 if TYPE_CHECKING:  # the modules a replay needs are imported where it needs them
     from crn_hil.io.log.codec import RunInfo

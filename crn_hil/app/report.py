@@ -19,15 +19,8 @@ from typing import Any
 from crn_hil.app.recipe import run_recipe
 from crn_hil.dsp.detection_roc import measure_roc
 from crn_hil.scenario import scenario_from_dict
-from crn_hil.study.report import (
-    DEFAULT_SETTLE,
-    Extras,
-    ReportError,
-    build_scene,
-    group_summaries,
-    relabelled,
-    write_report,
-)
+from crn_hil.study.groups import ReportError, group_summaries
+from crn_hil.study.report import DEFAULT_SETTLE, Extras, build_scene, relabelled, write_report
 from crn_hil.study.report_recipe import DEFAULT_DETECTION_BLOCKS, load_recipe
 from crn_hil.study.tables import format_table, study_headers, study_rows
 

@@ -31,7 +31,7 @@ def info(path: str, recover_to: str | None, force: bool) -> None:
 
     Exit status: 0 if the file is complete (or --recover succeeded), 2 if it is truncated
     or damaged."""
-    from crn_hil.io.files import check_outputs
+    from crn_hil.files import check_outputs
     from crn_hil.io.log import topics
     from crn_hil.io.log.reader import open_run_log
     from crn_hil.io.log.recover import recover

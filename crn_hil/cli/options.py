@@ -109,7 +109,8 @@ def resolve_scenario(
 ) -> Scenario:
     """The scenario ``--scenario`` names (a note on stderr if a local file could be meant),
     with ``--frames`` and ``--start-time`` when given."""
-    from crn_hil.scenario import Scenario, load_scenario, profile_shadows, resolve_scenario_path
+    from crn_hil.scenario import Scenario
+    from crn_hil.scenario_files import load_scenario, profile_shadows, resolve_scenario_path
 
     scenario = Scenario() if spec is None else load_scenario(spec)
     for path in [] if spec is None else profile_shadows(spec):
@@ -127,7 +128,7 @@ def scenario_file(spec: str | None) -> Path | None:
     """The file ``--scenario`` reads (None for the built-in default), for output checks."""
     if spec is None:
         return None
-    from crn_hil.scenario import resolve_scenario_path
+    from crn_hil.scenario_files import resolve_scenario_path
 
     try:
         return resolve_scenario_path(spec)

@@ -25,7 +25,7 @@ from crn_hil.cli.options import (
     start_time_option,
 )
 from crn_hil.errors import RecordingError
-from crn_hil.io.files import part_path
+from crn_hil.files import part_path
 from crn_hil.io.log.writer import DEFAULT_CHUNK_SIZE
 
 DEFAULT_POLICY = "h-etp"

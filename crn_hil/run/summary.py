@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 
 from crn_hil import __version__
-from crn_hil.io.files import check_outputs, write_atomic
+from crn_hil.files import check_outputs, write_atomic
 from crn_hil.run.metrics import TrialResult
 from crn_hil.scenario import Scenario
 

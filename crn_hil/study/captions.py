@@ -14,7 +14,7 @@ from crn_hil.study import plots
 from crn_hil.study.stats import CONFIDENCE
 
 if TYPE_CHECKING:
-    from crn_hil.study.report import Inputs
+    from crn_hil.study.groups import Inputs
 
 _REGRET = (
     f"left: cumulative regret R(k), middle: R(k) / k (both log y; zero, the oracle's, not drawn), "

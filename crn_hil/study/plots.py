@@ -23,7 +23,7 @@ from matplotlib.figure import Figure
 from matplotlib.patches import Rectangle
 from matplotlib.ticker import FixedLocator, FuncFormatter, MaxNLocator, NullLocator
 
-from crn_hil.io.files import atomic_output
+from crn_hil.files import atomic_output
 from crn_hil.study.stats import (
     CONFIDENCE,
     RESAMPLES,

@@ -28,7 +28,8 @@ from typing import Any
 from crn_hil.errors import CrnHilError
 from crn_hil.policies import get_spec, resolve_params
 from crn_hil.rf.capture_spec import CaptureSpec, spec_from_value
-from crn_hil.scenario import Scenario, load_scenario, read_toml
+from crn_hil.scenario import Scenario
+from crn_hil.scenario_files import load_scenario, read_toml
 
 KEYS = (
     "scenario", "policies", "trials", "seed", "frames", "summary_json", "params", "interference",

@@ -47,7 +47,8 @@ from typing import Any
 
 from crn_hil.errors import ScenarioError
 from crn_hil.policies import get_spec, resolve_params
-from crn_hil.scenario import Scenario, read_toml
+from crn_hil.scenario import Scenario
+from crn_hil.scenario_files import read_toml
 from crn_hil.study.recipe import KEYS as STUDY_KEYS
 from crn_hil.study.recipe import Study, StudyError, _scenario, study_from_dict
 

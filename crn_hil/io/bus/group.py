@@ -27,9 +27,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from crn_hil.errors import TransportError
+from crn_hil.files import part_path
 from crn_hil.io.bus.lifeline import INTERRUPTED, Lifeline
 from crn_hil.io.bus.roles import RoleCall, run_as_process
-from crn_hil.io.files import part_path
 
 GRACE_S = 10.0  # SIGTERM -> SIGKILL: time for the recorder to finish its file
 STATUS_WAIT_S = 1.0  # a child gone without a status: how long its exit code may take

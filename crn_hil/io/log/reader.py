@@ -25,7 +25,7 @@ from mcap.records import Channel, Footer, Header, Message, Metadata, Schema, Sta
 from mcap.summary import Summary
 
 from crn_hil.errors import RecordingError
-from crn_hil.io.files import open_regular
+from crn_hil.files import open_regular
 from crn_hil.io.log import codec, topics
 from crn_hil.io.log.parse import RecordScanner, Skipped, read_metadata_at, read_summary
 from crn_hil.io.log.run_info import (

@@ -21,7 +21,7 @@ from mcap.records import Channel, Header, Message, Metadata, Schema
 from mcap.writer import CompressionType, Writer
 
 from crn_hil.errors import CrnHilError
-from crn_hil.io.files import atomic_output, check_outputs
+from crn_hil.files import atomic_output, check_outputs
 from crn_hil.io.log import topics
 from crn_hil.io.log.parse import Skipped
 from crn_hil.io.log.reader import Integrity, RunLog, open_run_log

@@ -29,7 +29,7 @@ from typing import Protocol
 import zstandard
 
 from crn_hil.errors import RecordingError
-from crn_hil.io.files import open_regular
+from crn_hil.files import open_regular
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 #: a chunk is never decompressed to more than this (crn-hil writes chunks of at most

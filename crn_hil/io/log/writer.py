@@ -28,7 +28,7 @@ from mcap.writer import CompressionType, Writer
 
 from crn_hil import __version__
 from crn_hil.errors import RecordingError
-from crn_hil.io.files import final_path, part_path, publish
+from crn_hil.files import final_path, part_path, publish
 from crn_hil.io.log import codec, topics
 from crn_hil.io.log.run_info import RUN_METADATA_NAME, RunInfo, run_metadata, seal_metadata
 from crn_hil.scenario import Scenario, scenario_from_dict

@@ -29,7 +29,7 @@ import sigmf.schema
 import sigmf.validate
 
 from crn_hil.errors import CaptureError
-from crn_hil.io.files import read_regular
+from crn_hil.files import read_regular
 from crn_hil.rf.capture import CaptureStream
 
 META_EXT, DATA_EXT, COLLECTION_EXT = ".sigmf-meta", ".sigmf-data", ".sigmf-collection"
