@@ -23,3 +23,7 @@ class TransportError(CrnHilError):
 
 class CaptureError(CrnHilError):
     """A SigMF capture cannot be read or used as interference, or an export cannot be written."""
+
+
+class SchedulerError(CrnHilError):
+    """A study cannot run on the Dask scheduler it was sent to."""

@@ -20,18 +20,19 @@ from click.testing import CliRunner
 import crn_hil.cli
 from crn_hil.cli.main import COMMANDS, Group, cli, load_command
 
-HEAVY = ("zenoh", "mcap", "matplotlib", "scipy", "filterpy", "numpy", "foxglove", "tqdm")
+HEAVY = ("zenoh", "mcap", "matplotlib", "scipy", "filterpy", "numpy", "foxglove", "tqdm", "dask",
+         "distributed")  # fmt: skip
 
 # runs the CLI in this interpreter, then prints which of the named modules it imported
 _PROBE = """
 import json, sys
-names, args = json.loads(sys.argv[1]), json.loads(sys.argv[2])
+names, args, status = json.loads(sys.argv[1]), json.loads(sys.argv[2]), int(sys.argv[3])
 if args is not None:
     from crn_hil.cli.main import cli
     try:
         cli(args, prog_name="crn-hil")
     except SystemExit as exc:
-        if exc.code:
+        if (exc.code or 0) != status:
             raise
 else:
     import crn_hil.cli.main
@@ -39,11 +40,11 @@ print(json.dumps(sorted(n for n in names if n in sys.modules)))
 """
 
 
-def imported(args: list[str] | None, names=HEAVY) -> list[str]:
-    """Which of ``names`` a fresh interpreter has imported after ``crn-hil ARGS`` (after
-    only ``import crn_hil.cli.main`` if ``args`` is None)."""
+def imported(args: list[str] | None, names=HEAVY, status: int = 0) -> list[str]:
+    """Which of ``names`` a fresh interpreter has imported after ``crn-hil ARGS`` ended with
+    exit status ``status`` (after only ``import crn_hil.cli.main`` if ``args`` is None)."""
     run = subprocess.run(
-        [sys.executable, "-c", _PROBE, json.dumps(list(names)), json.dumps(args)],
+        [sys.executable, "-c", _PROBE, json.dumps(list(names)), json.dumps(args), str(status)],
         capture_output=True,
         text=True,
         check=False,
@@ -78,6 +79,17 @@ def test_a_replay_imports_neither_plots_nor_the_bus_nor_foxglove(tmp_path):
     assert imported(["replay", str(rec), "--quiet", "--out", str(out), "--views"], names) == [
         "foxglove"
     ]
+
+
+def test_a_study_without_scheduler_imports_no_dask(tmp_path):
+    study = tmp_path / "s.toml"
+    study.write_text('scenario = "quick"\npolicies = ["random"]\ntrials = 1\nframes = 3\n')
+    names = ("dask", "distributed", "crn_hil.app.cluster")
+    assert imported(["simulate", "--study", str(study), "--quiet"], names) == []
+    # the probe sees imports: with --scheduler the adapter and Dask are loaded (the
+    # address is refused before anything connects)
+    bad = ["simulate", "--study", str(study), "--scheduler", "nowhere"]
+    assert imported(bad, names, status=2) == ["crn_hil.app.cluster", "dask", "distributed"]
 
 
 def _command_modules() -> dict[str, click.Command]:

@@ -11,11 +11,13 @@ synthesised interference. The summaries go to
 
 The jobs are top-level functions of plain data so that worker processes (spawned, not
 forked) can run them; results are gathered in job order, so the summaries do not depend
-on which worker finished first.
+on which worker finished first. The same jobs go to a Dask cluster with ``--scheduler``
+(``crn_hil.app.cluster.RecipeCluster``), one task per trial or group of in-process runs.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import time
@@ -23,7 +25,7 @@ from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from multiprocessing import get_context
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from tqdm import tqdm
 
@@ -41,6 +43,9 @@ from crn_hil.run.summary import build_summary, write_summary
 from crn_hil.scenario import Scenario, scenario_from_dict
 from crn_hil.seeding import trial_seed
 from crn_hil.study.report_recipe import Recipe, RecipeError
+
+if TYPE_CHECKING:
+    from crn_hil.app.cluster_tasks import ClusterSpec
 
 Runs = list[tuple[str, dict[str, Any]]]  # (policy id, resolved parameters)
 
@@ -125,6 +130,28 @@ def sim_job(job: dict[str, Any]) -> list[TrialResult]:
         run_trial(scenario, pid, job["seed"], trial=job["trial"], params=params)
         for pid, params in job["runs"]
     ]
+
+
+class _Here:
+    """The recipe's jobs on this machine: ``workers`` spawned processes (or this one)."""
+
+    def __init__(self, workers: int, quiet: bool):
+        self.workers, self.quiet = workers, quiet
+
+    def trials(self, jobs: list[dict[str, Any]], desc: str) -> list[tuple[list, bool]]:
+        return pool_map(trial_job, jobs, self.workers, desc, self.quiet)
+
+    def sims(self, jobs: list[dict[str, Any]], desc: str) -> list[list]:
+        return pool_map(sim_job, jobs, self.workers, desc, self.quiet)
+
+
+def _runner(cluster: ClusterSpec | None, workers: int, quiet: bool, rec_dir: Path, opened):
+    """Where the jobs run: here, or on the Dask cluster ``cluster`` (a context manager)."""
+    if cluster is None:
+        return contextlib.nullcontext(_Here(workers, quiet))
+    from crn_hil.app.cluster import recipe_cluster
+
+    return recipe_cluster(cluster, rec_dir, opened, quiet)
 
 
 def pool_map(fn, jobs: list[dict[str, Any]], workers: int, desc: str, quiet: bool) -> list:
@@ -225,19 +252,29 @@ class _Summaries:
         self.docs.append((str(path), json.loads(path.read_text())))
 
 
-def run_recipe(recipe: Recipe, out: Path, quiet: bool, workers: int | None) -> RecipeRun:
-    """Record/replay/simulate what the recipe asks; write the summaries; return them."""
+def run_recipe(
+    recipe: Recipe, out: Path, quiet: bool, workers: int | None, cluster: ClusterSpec | None = None
+) -> RecipeRun:
+    """Record/replay/simulate what the recipe asks; write the summaries; return them.
+    ``cluster``: run the jobs on that Dask scheduler (the same summaries, byte for byte)."""
+    with contextlib.ExitStack() as stack:  # holds the cluster's connection, if any
+        return _run_recipe(recipe, out, quiet, workers, cluster, stack)
+
+
+def _run_recipe(recipe: Recipe, out: Path, quiet: bool, workers: int | None,
+                cluster: ClusterSpec | None, stack: contextlib.ExitStack) -> RecipeRun:  # fmt: skip
     st = recipe.study
     workers = workers if workers is not None else recipe.workers
     workers = workers or os.cpu_count() or 1
     params = {p: resolve_params(p, st.params.get(p)) for p in st.policies}
     rec_dir = recipe.recordings or (out / "recordings")
-    open_interference(st.interference, st.scenario)  # checked once, before anything runs
+    opened = open_interference(st.interference, st.scenario)  # checked once, before anything
+    runner = stack.enter_context(_runner(cluster, workers, quiet, rec_dir, opened))
     rec_dir.mkdir(parents=True, exist_ok=True)
     jobs = _trial_jobs(recipe, params, rec_dir)
     timings: dict[str, float] = {}
     t0 = time.perf_counter()
-    done = pool_map(trial_job, jobs, workers, "record+replay", quiet)
+    done = runner.trials(jobs, "record+replay")
     timings["record_replay_s"] = time.perf_counter() - t0
     main = [r for rs, _ in done for r in rs if params.get(r.policy) == r.params]
     extra = [r for rs, _ in done for r in rs if params.get(r.policy) != r.params]
@@ -250,16 +287,14 @@ def run_recipe(recipe: Recipe, out: Path, quiet: bool, workers: int | None) -> R
         lrs = lr.scenario
         runs = [[(pid, resolve_params(pid, st.params.get(pid)))] for pid in lr.policies]
         t0 = time.perf_counter()
-        res = pool_map(sim_job, _sim_jobs(lrs, st.seed, lr.trials, runs), workers, "long run",
-                       quiet)  # fmt: skip
+        res = runner.sims(_sim_jobs(lrs, st.seed, lr.trials, runs), "long run")
         timings["long_run_s"] = time.perf_counter() - t0
         summaries.emit("long-run-summary.json", "long_run", lrs, [r for rs in res for r in rs])
     if recipe.no_ordering is not None:
         no = recipe.no_ordering
         runs = [[(pid, resolve_params(pid, st.params.get(pid))) for pid in no.policies]]
         t0 = time.perf_counter()
-        res = pool_map(sim_job, _sim_jobs(no.scenario, st.seed, no.trials, runs), workers,
-                       "no ordering", quiet)  # fmt: skip
+        res = runner.sims(_sim_jobs(no.scenario, st.seed, no.trials, runs), "no ordering")
         timings["no_ordering_s"] = time.perf_counter() - t0
         summaries.emit("no-ordering-summary.json", "no_ordering", no.scenario,
                        [r for rs in res for r in rs])  # fmt: skip

@@ -14,7 +14,7 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from crn_hil.app.recipe import run_recipe
 from crn_hil.dsp.detection_roc import measure_roc
@@ -30,6 +30,9 @@ from crn_hil.study.report import (
 )
 from crn_hil.study.report_recipe import DEFAULT_DETECTION_BLOCKS, load_recipe
 from crn_hil.study.tables import format_table, study_headers, study_rows
+
+if TYPE_CHECKING:
+    from crn_hil.app.cluster_tasks import ClusterSpec
 
 
 def load_summary_json(path: Path) -> dict[str, Any]:
@@ -76,10 +79,15 @@ class ReportRun:
 
 def _inputs(
     paths: Sequence[Path], out: Path, settle_frame: int | None, detection_blocks: int | None,
-    workers: int | None, quiet: bool, notes: list[str],
+    workers: int | None, quiet: bool, notes: list[str], cluster: ClusterSpec | None,
 ) -> tuple[list[tuple[str, dict[str, Any]]], int, int]:  # fmt: skip
     """The summaries to report on, the settle frame and the detection blocks."""
     if not any(p.suffix == ".toml" for p in paths):
+        if cluster is not None:
+            raise ReportError(
+                "--scheduler runs a study recipe's runs; summary JSON files need no runs: "
+                "drop --scheduler, or give one recipe (.toml)"
+            )
         docs = [(str(p), load_summary_json(p)) for p in paths]
         settle = settle_frame if settle_frame is not None else DEFAULT_SETTLE
         return docs, settle, detection_blocks or DEFAULT_DETECTION_BLOCKS
@@ -88,7 +96,7 @@ def _inputs(
     recipe = load_recipe(paths[0])
     settle = settle_frame if settle_frame is not None else recipe.settle_frame
     blocks = detection_blocks or recipe.detection_blocks
-    ran = run_recipe(recipe, out, quiet, workers)  # makes ``out`` once its inputs are checked
+    ran = run_recipe(recipe, out, quiet, workers, cluster)  # makes ``out`` once inputs are checked
     notes.append(
         f"recordings in {ran.recordings}: {ran.recorded} recorded now, "
         f"{ran.trials - ran.recorded} reused"
@@ -106,15 +114,17 @@ def make_report(
     workers: int | None = None,
     quiet: bool = False,
     command: str | None = None,
+    cluster: ClusterSpec | None = None,
 ) -> ReportRun:
     """Write the report of ``paths`` (one recipe, or summary JSON files) into ``out``.
 
     ``settle_frame`` and ``detection_blocks`` default to the recipe's (150 and 200 for
-    summaries); ``command`` is quoted in ``report.md`` as what made it."""
+    summaries); ``command`` is quoted in ``report.md`` as what made it; ``cluster``: run
+    the recipe's runs on that Dask scheduler (the same files, byte for byte)."""
     t_start = time.perf_counter()
     notes: list[str] = []
     docs, settle, blocks = _inputs(
-        paths, out, settle_frame, detection_blocks, workers, quiet, notes
+        paths, out, settle_frame, detection_blocks, workers, quiet, notes, cluster
     )
     inputs = group_summaries(docs)
     main = inputs.main

@@ -5,7 +5,9 @@ parameters), ``plan_study`` those of a study recipe with command-line overrides;
 a :class:`Simulation` that ``run_simulation`` runs into a summary document. Nothing runs
 or is written before every input is checked. With captured interference (``--interference``
 or the study's ``interference``) each trial's tape comes from the capture, calibrated on
-that trial's geometry, and is served to each policy of the trial in turn.
+that trial's geometry, and is served to each policy of the trial in turn. Given a
+``ClusterSpec`` (``--scheduler``), the runs go to a Dask cluster in batches and come back
+as the same summary.
 """
 
 from __future__ import annotations
@@ -18,7 +20,8 @@ from typing import TYPE_CHECKING, Any
 from crn_hil.app.interference import META_KEY, open_interference, summary_record, trial_source
 from crn_hil.errors import PolicyError
 from crn_hil.policies import get_spec, policy_ids, resolve_params
-from crn_hil.run.simulation import simulate_trials
+from crn_hil.run.metrics import TrialResult
+from crn_hil.run.simulation import simulate_trials, study_runs
 from crn_hil.run.summary import build_summary, check_summary_path, write_summary
 from crn_hil.scenario import Scenario
 from crn_hil.study.recipe import Study, load_study, merge_params
@@ -31,6 +34,7 @@ from crn_hil.study.tables import (
 )
 
 if TYPE_CHECKING:
+    from crn_hil.app.cluster_tasks import ClusterSpec
     from crn_hil.io.sigmf_files.interference import OpenedCaptures
     from crn_hil.rf.capture_spec import CaptureSpec
 
@@ -130,10 +134,10 @@ def refuse_study_with(
         )
 
 
-def run_simulation(
-    sim: Simulation, progress: Callable[[int], None] | None = None
-) -> dict[str, Any]:
-    """Run every (trial, policy); write and return the summary document."""
+def _run_here(
+    sim: Simulation, progress: Callable[[int], None] | None
+) -> tuple[list[TrialResult], list[tuple[int, int, dict[str, Any]]]]:
+    """Every (trial, policy) in this process, and each trial's capture record."""
     records: list[tuple[int, int, dict[str, Any]]] = []
     source_for = None
     if sim.interference is not None:
@@ -148,6 +152,25 @@ def run_simulation(
         sim.scenario, sim.policies, sim.trials, sim.seed, sim.params, progress=progress,
         source_for=source_for,
     )  # fmt: skip
+    return results, records
+
+
+def run_simulation(
+    sim: Simulation,
+    progress: Callable[[int], None] | None = None,
+    cluster: ClusterSpec | None = None,
+) -> dict[str, Any]:
+    """Run every (trial, policy); write and return the summary document.
+
+    ``cluster``: run them on that Dask scheduler instead of in this process (the same
+    summary, byte for byte; ``crn_hil.app.cluster``)."""
+    if cluster is None:
+        results, records = _run_here(sim, progress)
+    else:
+        from crn_hil.app.cluster import simulate_runs
+
+        runs = study_runs(sim.policies, sim.trials, sim.seed, sim.params)
+        results, records = simulate_runs(cluster, sim.scenario, runs, sim.interference, progress)
     summary = build_summary(sim.scenario, sim.seed, results)
     if records:
         summary[META_KEY] = summary_record(records)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import sys
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -160,3 +161,63 @@ def frame_bar(desc: str, quiet: bool) -> Callable[[int], contextlib.AbstractCont
             yield bar.update
 
     return opener
+
+
+def scheduler_options(command: Callable) -> Callable:
+    """``--scheduler ADDRESS`` and ``--scheduler-timeout``: a study's runs on a Dask cluster
+    (``cluster_spec`` reads them)."""
+    options = [
+        click.option(
+            "--scheduler",
+            "scheduler",
+            default=None,
+            metavar="ADDRESS",
+            help="Run the study's runs on the Dask scheduler at ADDRESS (tcp://HOST:8786; "
+            "start it with `dask scheduler --host HOST` and `dask worker tcp://HOST:8786` on "
+            "each machine; needs pip install 'crn-hil[dask]' and the same crn-hil on every "
+            "worker). The outputs are the local run's, byte for byte. SigMF captures are read "
+            "by path on the workers: the same path on every machine. See docs/report.md.",
+        ),
+        click.option(
+            "--scheduler-timeout",
+            type=click.FloatRange(min=0, min_open=True),
+            default=10.0,
+            show_default=True,
+            metavar="SECONDS",
+            help="With --scheduler: how long to wait for the scheduler and its first worker.",
+        ),
+    ]
+    for option in reversed(options):
+        command = option(command)
+    return command
+
+
+def cluster_spec(
+    scheduler: str | None,
+    timeout_s: float,
+    *,
+    ship_recordings: bool = False,
+    runs_per_task: int | None = None,
+    quiet: bool = False,
+):
+    """The ``scheduler_options`` as a ``ClusterSpec`` (None without ``--scheduler``; the
+    options that need it are refused without it)."""
+    if scheduler is None:
+        given = [o for o, v in [("--ship-recordings", ship_recordings),
+                                ("--runs-per-task", runs_per_task)] if v]  # fmt: skip
+        if given:
+            raise PolicyError(f"{given[0]} goes with --scheduler ADDRESS; give the scheduler")
+        return None
+    from tqdm import tqdm
+
+    from crn_hil.app.cluster import check_address  # Dask missing: its error, before any work
+    from crn_hil.app.cluster_tasks import ClusterSpec
+
+    check_address(scheduler)
+
+    def note(line: str) -> None:
+        tqdm.write(line, file=sys.stderr)  # above a progress bar, not into it
+
+    return ClusterSpec(
+        scheduler, timeout_s, ship_recordings, runs_per_task, None if quiet else note
+    )

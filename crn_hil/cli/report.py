@@ -11,6 +11,8 @@ from pathlib import Path
 
 import click
 
+from crn_hil.cli.options import cluster_spec, scheduler_options
+
 
 @click.command()
 @click.argument("inputs", nargs=-1, required=True, type=click.Path(dir_okay=False))
@@ -40,10 +42,30 @@ import click
     default=None,
     help="Worker processes in recipe mode (0 = one per CPU; default: the recipe's).",
 )
+@scheduler_options
+@click.option(
+    "--ship-recordings",
+    is_flag=True,
+    help="With --scheduler: send each trial's recording to its worker as bytes and bring "
+    "the ones made there back into the recordings directory (no shared filesystem needed; "
+    "every recording crosses the network, about 170 MB each on the paper scenario). "
+    "Without it the workers read and write the recordings directory by its path, which "
+    "must then be on a filesystem every machine mounts at the same path (checked).",
+)
 @click.option("--quiet", is_flag=True, help="No progress bars.")
-def report(inputs, out_dir, settle_frame, detection_blocks, workers, quiet):
+def report(
+    inputs, out_dir, settle_frame, detection_blocks, workers, scheduler, scheduler_timeout,
+    ship_recordings, quiet,
+):  # fmt: skip
     """Figures and tables from a study recipe (replays/*.toml) or from summary JSON files."""
     from crn_hil.app.report import make_report
+    from crn_hil.study.report import ReportError
+
+    cluster = cluster_spec(
+        scheduler, scheduler_timeout, ship_recordings=ship_recordings, quiet=quiet
+    )
+    if cluster is not None and workers is not None:
+        raise ReportError("--workers sets local processes; with --scheduler drop it")
 
     command = " ".join(["crn-hil report", *map(shlex.quote, inputs), "--out", shlex.quote(out_dir)])
     done = make_report(
@@ -54,6 +76,7 @@ def report(inputs, out_dir, settle_frame, detection_blocks, workers, quiet):
         workers=workers,
         quiet=quiet,
         command=command,
+        cluster=cluster,
     )
     for line in done.lines():
         click.echo(line)

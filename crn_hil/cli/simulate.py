@@ -10,6 +10,7 @@ from click.core import ParameterSource
 
 from crn_hil.cli.options import (
     capture_spec,
+    cluster_spec,
     frames_option,
     interference_options,
     param_option,
@@ -17,6 +18,7 @@ from crn_hil.cli.options import (
     resolve_scenario,
     scenario_file,
     scenario_option,
+    scheduler_options,
 )
 
 
@@ -56,12 +58,21 @@ from crn_hil.cli.options import (
     "an existing file without --force).",
 )
 @click.option("--force", is_flag=True, help="Overwrite --summary-json if it exists.")
+@scheduler_options
+@click.option(
+    "--runs-per-task",
+    type=click.IntRange(min=1),
+    default=None,
+    metavar="N",
+    help="With --scheduler: runs in one Dask task (consecutive runs of the study's order; "
+    "default: about four tasks per worker thread).",
+)
 @click.option("--quiet", is_flag=True, help="No progress bar.")
 @click.pass_context
 def simulate(
     ctx, scenario_spec, policies, trials, seed, frames, param_specs, interference_paths,
     interference_loop, interference_start, interference_full_scale, study_file, summary_json,
-    force, quiet,
+    force, scheduler, scheduler_timeout, runs_per_task, quiet,
 ):  # fmt: skip
     """Run trials of one or more policies in this process and print a comparison table."""
     from tqdm import tqdm
@@ -77,6 +88,7 @@ def simulate(
     spec = capture_spec(
         interference_paths, interference_loop, interference_start, interference_full_scale
     )
+    cluster = cluster_spec(scheduler, scheduler_timeout, runs_per_task=runs_per_task, quiet=quiet)
     if study_file is not None:
         refuse_study_with(scenario_spec, policies, spec)
         given = ParameterSource.COMMANDLINE
@@ -98,6 +110,6 @@ def simulate(
         )  # fmt: skip
     total = len(sim.policies) * sim.trials * sim.scenario.run.frames
     with tqdm(total=total, unit="frame", disable=quiet, desc="simulate", leave=False) as bar:
-        summary = run_simulation(sim, progress=bar.update)
+        summary = run_simulation(sim, progress=bar.update, cluster=cluster)
     for line in summary_lines(sim, summary):
         click.echo(line)

@@ -1,8 +1,17 @@
-"""Several trials of several policies, in-process."""
+"""Several trials of several policies, in-process.
+
+A study is a list of independent runs (:class:`RunSpec`: trial, seed, policy, parameters);
+``study_runs`` lists them in the study's order (trial-major: trial t's policies in the
+order given) and ``run_batch`` runs any list of them and returns the results in the list's
+order. That list is the unit of work wherever a study is cut into pieces: a local study is
+one batch, a task on a Dask cluster (``crn_hil.app.cluster``) another; an engine that steps
+several runs at once replaces the loop of ``run_batch`` without its callers changing.
+"""
 
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from typing import Any
 
 from crn_hil.rf.interference import InterferenceSource
@@ -10,6 +19,55 @@ from crn_hil.run.engine import run_trial
 from crn_hil.run.metrics import TrialResult
 from crn_hil.scenario import Scenario
 from crn_hil.seeding import trial_seed
+
+SourceFor = Callable[[int, int], InterferenceSource]  # (trial, seed) -> the trial's source
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """One run of a study: ``policy`` with ``params`` (as given; resolved by the run) on
+    trial ``trial``, whose seed is ``seed``."""
+
+    trial: int
+    seed: int
+    policy: str
+    params: dict[str, Any] | None = None
+
+
+def study_runs(
+    policies: Sequence[str],
+    trials: int,
+    base_seed: int,
+    params: dict[str, dict[str, Any]] | None = None,
+) -> list[RunSpec]:
+    """Every (trial, policy) run of a study, trial-major; trial t's seed is base + t."""
+    params = params or {}
+    return [
+        RunSpec(t, trial_seed(base_seed, t), pid, params.get(pid))
+        for t in range(trials)
+        for pid in policies
+    ]
+
+
+def run_batch(
+    scenario: Scenario,
+    runs: Sequence[RunSpec],
+    progress: Callable[[int], None] | None = None,
+    source_for: SourceFor | None = None,
+) -> list[TrialResult]:
+    """The results of ``runs`` (independent of each other), in their order.
+
+    ``source_for(trial, seed)``: the trial's interference (default: synthesised from the
+    seed), asked once for each stretch of consecutive runs of one trial and served to them
+    in turn, so a trial-major list asks once per trial. ``progress`` gets 1 per frame."""
+    out = []
+    source, current = None, None
+    for run in runs:
+        if source_for is not None and run.trial != current:
+            source, current = source_for(run.trial, run.seed), run.trial
+        kwargs = dict(trial=run.trial, params=run.params, progress=progress, source=source)
+        out.append(run_trial(scenario, run.policy, run.seed, **kwargs))
+    return out
 
 
 def simulate_trials(
@@ -19,18 +77,11 @@ def simulate_trials(
     base_seed: int,
     params: dict[str, dict[str, Any]] | None = None,
     progress: Callable[[int], None] | None = None,
-    source_for: Callable[[int, int], InterferenceSource] | None = None,
+    source_for: SourceFor | None = None,
 ) -> list[TrialResult]:
     """Every (trial, policy) pair; trial t of every policy sees the same spectrum (seed + t).
 
     ``source_for(trial, seed)``: trial's interference, served to each of its policies in
     turn (default: synthesised from the seed)."""
-    params = params or {}
-    out = []
-    for t in range(trials):
-        seed = trial_seed(base_seed, t)
-        source = None if source_for is None else source_for(t, seed)
-        for pid in policies:
-            kwargs = dict(trial=t, params=params.get(pid), progress=progress, source=source)
-            out.append(run_trial(scenario, pid, seed, **kwargs))
-    return out
+    runs = study_runs(policies, trials, base_seed, params)
+    return run_batch(scenario, runs, progress, source_for)
