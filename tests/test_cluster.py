@@ -9,6 +9,7 @@ import json
 import os
 import re
 import signal
+import subprocess
 import sys
 from dataclasses import replace
 from pathlib import Path
@@ -235,3 +236,35 @@ def test_a_worker_without_the_shared_directory_or_with_other_code_refuses(tmp_pa
     with pytest.raises(SchedulerError, match="crn-hil sources"):
         shared_trial_task(job | {"environment": environment() | {"crn-hil sources": "x"}})
     check_environment(environment())
+
+
+def test_a_lost_scheduler_is_one_error_line(tmp_path):
+    """The scheduler's process is killed mid-study: the study ends with a SchedulerError
+    that says so (the command prints it as its one ``error:`` line)."""
+    study = tmp_path / "s.toml"
+    study.write_text(STUDY.replace("frames = 20", "frames = 60"))
+    dask = [sys.executable, "-m", "distributed.cli.dask_scheduler"]
+    loop = ["--host", "127.0.0.1", "--no-dashboard", "--dashboard-address", "127.0.0.1:0"]
+    info = tmp_path / "scheduler.json"
+    procs = [subprocess.Popen([*dask, "--port", "0", "--scheduler-file", str(info), *loop],
+                              stderr=subprocess.DEVNULL)]  # fmt: skip
+    try:
+        worker = [sys.executable, "-m", "distributed.cli.dask_worker", "--scheduler-file",
+                  str(info), "--nthreads", "1", "--no-nanny", *loop]  # fmt: skip
+        procs.append(subprocess.Popen(worker, stderr=subprocess.DEVNULL))
+        with distributed.Client(
+            scheduler_file=str(info), timeout=30, set_as_default=False
+        ) as client:
+            client.wait_for_workers(1, timeout=30)
+            address = client.scheduler.address
+
+        def kill_scheduler(frames: int) -> None:
+            procs[0].kill()
+
+        spec = ClusterSpec(address, runs_per_task=1)
+        with pytest.raises(SchedulerError, match=f"lost the Dask scheduler at {address}"):
+            run_simulation(plan_study(study), kill_scheduler, spec)
+    finally:
+        for p in procs:
+            p.kill()
+            p.wait()

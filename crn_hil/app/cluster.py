@@ -18,7 +18,10 @@ error is the command's.
 
 from __future__ import annotations
 
+import asyncio
+import concurrent.futures
 import contextlib
+import logging
 import math
 import uuid
 from collections.abc import Callable, Iterator, Sequence
@@ -113,7 +116,7 @@ class Cluster:
             submit()
         for future in running:
             i = index[future.key]
-            result = _result(future, name, i)
+            result = _result(future, name, i, self.spec.address)
             results[i] = keep(i, result) if keep is not None else result
             future.release()
             if progress is not None:
@@ -123,13 +126,20 @@ class Cluster:
         return [results[i] for i in range(len(args))]
 
 
-def _result(future, name: str, i: int) -> Any:
+def _result(future, name: str, i: int, address: str) -> Any:
     try:
         return future.result()
+    except (asyncio.CancelledError, concurrent.futures.CancelledError):
+        # the client lost the scheduler: Dask cancels every future it held
+        raise SchedulerError(
+            f"lost the Dask scheduler at {address} while {name} task {i} ran: check it and "
+            "run the study again (a report reuses the recordings it made)"
+        ) from None
     except KilledWorker:
         raise SchedulerError(
-            f"{name} task {i} was running on every worker that died while it ran (Dask's "
-            "allowed-failures): see the workers' logs (memory limit?), then run the study again"
+            f"{name} task {i} was running on each of the workers that died, one more than "
+            "Dask's allowed-failures: see the workers' logs (memory limit?), then run the "
+            "study again"
         ) from None
     except ModuleNotFoundError as exc:
         if (exc.name or "").partition(".")[0] != "crn_hil":
@@ -141,36 +151,57 @@ def _result(future, name: str, i: int) -> Any:
 
 
 @contextlib.contextmanager
+def _client_logs_quiet() -> Iterator[None]:
+    """The client's own logs of a lost scheduler off: they repeat as tracebacks what the
+    command reports in one ``error:`` line."""
+    loggers = [logging.getLogger(name) for name in ("distributed.client", "distributed.utils")]
+    levels = [lg.level for lg in loggers]
+    for lg in loggers:
+        lg.setLevel(logging.CRITICAL)
+    try:
+        yield
+    finally:
+        for lg, level in zip(loggers, levels, strict=True):
+            lg.setLevel(level)
+
+
+@contextlib.contextmanager
 def connect(spec: ClusterSpec) -> Iterator[Cluster]:
     """A client of the scheduler at ``spec.address`` with at least one worker, closed on
     exit; a SchedulerError if it cannot be reached or has no worker within the timeout."""
     check_address(spec.address)
     t = spec.timeout_s
-    try:
-        client = Client(spec.address, timeout=t, set_as_default=False)
-    except (OSError, TimeoutError) as exc:
-        raise SchedulerError(
-            f"cannot reach the Dask scheduler at {spec.address} within {t:g} s ({exc}); "
-            "start one (`dask scheduler --host HOST`) and give the address it prints"
-        ) from None
-    try:
+    with _client_logs_quiet():
         try:
-            client.wait_for_workers(1, timeout=t)
-        except TimeoutError:
+            client = Client(spec.address, timeout=t, set_as_default=False)
+        except (OSError, TimeoutError) as exc:
             raise SchedulerError(
-                f"the Dask scheduler at {spec.address} has no worker after {t:g} s; start "
-                f"one on each machine: dask worker {spec.address}"
+                f"cannot reach the Dask scheduler at {spec.address} within {t:g} s ({exc}); "
+                "start one (`dask scheduler --host HOST`) and give the address it prints"
             ) from None
-        cluster = Cluster(client, spec)
-        if spec.note is not None:
-            workers = len(client.nthreads())
-            spec.note(
-                f"note: runs on the Dask scheduler at {spec.address}: {workers} worker(s), "
-                f"{cluster.threads} thread(s)"
-            )
-        yield cluster
-    finally:
-        client.close()
+        try:
+            yield _ready(client, spec)
+        finally:
+            client.close()
+
+
+def _ready(client: Client, spec: ClusterSpec) -> Cluster:
+    """``client`` once its scheduler has a worker (noted), as a ``Cluster``."""
+    t = spec.timeout_s
+    try:
+        client.wait_for_workers(1, timeout=t)
+    except TimeoutError:
+        raise SchedulerError(
+            f"the Dask scheduler at {spec.address} has no worker after {t:g} s; start "
+            f"one on each machine: dask worker {spec.address}"
+        ) from None
+    cluster = Cluster(client, spec)
+    if spec.note is not None:
+        spec.note(
+            f"note: runs on the Dask scheduler at {spec.address}: {len(client.nthreads())} "
+            f"worker(s), {cluster.threads} thread(s)"
+        )
+    return cluster
 
 
 def batches(runs: Sequence[RunSpec], size: int) -> list[list[RunSpec]]:
