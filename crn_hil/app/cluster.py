@@ -11,9 +11,9 @@ recipe's jobs (one task per trial: record or reuse the recording, replay every p
 it; one per group of in-process runs). The results are kept by their task's index as they
 arrive and assembled in the local order, so the summary is the local one byte for byte
 whichever worker finishes first. A task whose worker dies is run again on another worker
-by the scheduler (Dask's ``distributed.scheduler.allowed-failures``, 3 by default: after
-that many deaths it is reported, not retried); a task that raises is not retried, its
-error is the command's.
+by the scheduler (until its workers have died once more than Dask's
+``distributed.scheduler.allowed-failures``, 3 by default: then it is reported); a task that
+raises is not retried, its error is the command's.
 """
 
 from __future__ import annotations
@@ -253,8 +253,8 @@ class RecipeCluster:
     """A report recipe's jobs on the cluster (the interface of the recipe's local runner):
     ``trials`` records or reuses and replays, ``sims`` runs in-process jobs."""
 
-    def __init__(self, cluster: Cluster, rec_dir: Path, opened: OpenedCaptures | None):
-        self.cluster, self.quiet = cluster, False
+    def __init__(self, cluster: Cluster, rec_dir: Path, opened: OpenedCaptures | None, quiet: bool):
+        self.cluster, self.quiet = cluster, quiet
         self.rec_dir = rec_dir.resolve()
         inter, infos = _capture_job(opened)
         self.common = {"environment": environment(), "capture_infos": infos}
@@ -316,8 +316,7 @@ def recipe_cluster(
     """A connected ``RecipeCluster``; on a shared path its mark is in ``rec_dir`` meanwhile."""
     with connect(spec) as cluster:
         rec_dir.mkdir(parents=True, exist_ok=True)
-        runner = RecipeCluster(cluster, rec_dir, opened)
-        runner.quiet = quiet
+        runner = RecipeCluster(cluster, rec_dir, opened, quiet)
         mark = runner.rec_dir / SHARE_MARK.format(token=runner.token)
         if not spec.ship_recordings:
             mark.write_text("crn-hil: a study on a Dask cluster uses this directory\n")
