@@ -124,39 +124,46 @@ def test_foreign_and_malformed_messages_change_nothing(tmp_path, monkeypatch):
 def _first_block(ctx):
     emu = ctx.run.emulator(None)
     emu.first_truth()
-    rel = ctx.run.coordinator().start(None)
-    return emu.step(0, list(range(ctx.nodes)), rel.gates, rel.pointing_rad).output.blocks[0]
+    commands = [node.command(0, []) for node in ctx.run.nodes()]
+    return emu.step(0, commands).output.blocks[0]
 
 
 @pytest.mark.parametrize(
     ("name", "payload", "why"),
     [
+        ("release", b'{"frame": 0, "feedback": [5]}', "invalid feedback"),
+        ("release", b'{"frame": 0, "gates": [0, 0, 0], "feedback": []}', "fields"),
+        ("select", b'{"frame": true, "channel": 0, "gate": 0, "pointing": 0.0}', "invalid frame"),
+        ("select", b'{"frame": 0, "channel": NaN, "gate": 0, "pointing": 0.0}', "not JSON"),
+        ("select", b'{"frame": 0, "channel": 0, "gate": 2000, "pointing": 0.0}', "invalid gate"),
+        ("select", b'{"frame": 0, "channel": 0, "gate": 0, "pointing": "n"}', "invalid pointing"),
+        ("select", b'{"frame": 0, "channel": 0}', "fields"),
         (
-            "release",
-            b'{"frame": 0, "gates": [0, 0], "feedback": [], "pointing": [0, 0, 0]}',
-            "invalid gates",
+            "true_sinr",
+            b'{"frame": 1, "shape": [3, 5], "sinr": ['
+            + b"0.5, " * 14
+            + b'0.5], "target_m": [0, 1e400]}',
+            "invalid target_m",
         ),
-        (
-            "release",
-            b'{"frame": 0, "gates": [0, 0, 0], "feedback": [], "pointing": [0, 0]}',
-            "invalid pointing",
-        ),
-        ("release", b'{"frame": 0, "gates": [0, 0, 0], "feedback": [], "x": 1}', "fields"),
-        ("select", b'{"frame": true, "channel": 0}', "invalid frame"),
-        ("select", b'{"frame": 0, "channel": NaN}', "not JSON"),
         ("eos", b'{"frames": 1, "rejected": {}}', "invalid frames"),
         ("true_sinr", b"[" * 100000, "not JSON"),
         (
             "frame_done",
             b'{"frame": 0, "missing": [1, 1], "late_s": 0, "held_s": 0.1, "held_by": null, '
-            b'"fused": [], "feedback": []}',
+            b'"fused": [], "dropped": {}, "feedback": []}',
             "invalid missing",
         ),  # fmt: skip
         (
             "frame_done",
             b'{"frame": 0, "missing": [], "late_s": -1, "held_s": 0, "held_by": 7, '
-            b'"fused": [], "feedback": []}',
+            b'"fused": [], "dropped": {}, "feedback": []}',
             "invalid late_s, held_by",
+        ),  # fmt: skip
+        (
+            "frame_done",
+            b'{"frame": 0, "missing": [], "late_s": 0, "held_s": 0, "held_by": null, '
+            b'"fused": [], "dropped": {"01": "gone", "2": "bored"}, "feedback": []}',
+            "invalid dropped",
         ),  # fmt: skip
         (
             "emitted",
@@ -183,18 +190,19 @@ def test_every_control_message_of_a_run_passes():
     m, n, k = ctx.nodes, ctx.scenario.channels.count, ctx.frames
     ok = {
         "start": {"frames": k},
-        "release": {"frame": 0, "gates": [0] * m, "feedback": [0, 0, 2], "pointing": [0.5] * m},
-        "select": {"frame": k - 1, "channel": n - 1},
+        "release": {"frame": 0, "feedback": [0, 0, 2]},
+        "select": {"frame": k - 1, "channel": n - 1, "gate": 1984, "pointing": -3.1},
         "emitted": {"frame": 3, "dropped": [1], "gone": [], "waited_s": 0.25, "waited_for": 2},
         "dropped": {"frame": 3, "node": 1, "reason": "silent"},
-        "true_sinr": {"frame": 1, "shape": [m, n], "sinr": [0.5] * (m * n)},
+        "true_sinr": {"frame": 1, "shape": [m, n], "sinr": [0.5] * (m * n), "target_m": [1, 2.5]},
         "frame_done": {
             "frame": 0,
             "missing": [],
             "late_s": 0.012,
             "held_s": 1.5,
             "held_by": None,
-            "fused": [0, 1, 2],
+            "fused": [0, 2],
+            "dropped": {"1": "gone"},
             "feedback": [1],
         },  # fmt: skip
         "written": {"frames": k},

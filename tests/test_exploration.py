@@ -98,7 +98,7 @@ def test_welford_matches_the_textbook_mean_and_variance():
 
 
 def test_the_horizon_averages_the_echo_along_the_extrapolated_track(setup):
-    still = TrackState(0, (4000.0, 3000.0), (0.0, 0.0), (0.0,) * 16, 0, (0,) * 5)
+    still = TrackState(0, (4000.0, 3000.0), (0.0, 0.0), (0.0,) * 16, 0)
     r = np.hypot(4000.0 - setup.node_positions_m[:, 0], 3000.0 - setup.node_positions_m[:, 1])
     assert np.allclose(horizon_echo_w(setup, still, 10, 0), setup.predicted_echo_w(r))
     moving = dataclasses.replace(still, velocity_mps=(200.0, 0.0))

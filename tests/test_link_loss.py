@@ -17,6 +17,7 @@ import time
 from pathlib import Path
 
 import pytest
+from log_events import recorded_events
 from test_distributed import _info, _inproc_log
 
 from crn_hil.cli.info import _link_lines, _ranges
@@ -29,6 +30,7 @@ from crn_hil.io.bus.recorder import HELD_S, run_recorder
 from crn_hil.io.bus.transport import InprocHub
 from crn_hil.io.log import topics
 from crn_hil.io.log.diff import first_difference
+from crn_hil.io.log.events import ERROR
 from crn_hil.io.log.reader import bus_report, open_run_log, parse_bus_report
 
 POLICY = "h-etp"
@@ -136,6 +138,12 @@ def test_a_node_silent_past_the_timeout_is_dropped_once(tmp_path):
     assert log.scan().complete and log.topic_stats[topics.estimate(1)].messages == 5
     diff = first_difference(_inproc_log(tmp_path / "a.mcap", POLICY), out)
     assert diff is not None and diff.frame == 5
+    errors = [(e.log_time, e.name, e.message) for e in recorded_events(out) if e.level == ERROR]
+    said = "dropped for the rest of the run (silent past the frame timeout)"
+    went_on = ", the CC went on without its estimate"
+    assert errors == [(topics.log_time_ns(log.scenario, 5), "node/1", f"frame 5: {said}{went_on}")]
+    states = [json.loads(m.data)["node_state"] for m in log.messages([topics.SCALARS])]
+    assert [s[1] == "dropped" for s in states] == [False] * 5 + [True] * (FRAMES - 5)
 
 
 def test_the_bus_fields_parse_and_show():

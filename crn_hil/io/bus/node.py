@@ -1,4 +1,4 @@
-"""A radar node's process loop: its channel choice, then the DSP of its own IQ.
+"""A radar node's process loop: its command (channel, gate, beam), then the DSP of its own IQ.
 
 A node the CC drops from the run (``ctl/dropped``: silent past the frame timeout) ends
 with an error that says so; one that loses the CC's liveliness token (the CC stopped, or
@@ -41,7 +41,7 @@ def run_node(t: Transport, ctx: RunContext, m: int, stop: StopCheck | None = Non
                 iqs[got.frame] = got
             elif msg.key == fb_key:
                 fb.setdefault(got.frame, []).append(got)
-            elif msg.key == rel_key:  # the frame's gates and who gets feedback
+            elif msg.key == rel_key:  # who gets feedback in the frame
                 expected[got["frame"]] = got["feedback"].count(m)
             elif msg.key == shut_key:
                 return k
@@ -60,8 +60,9 @@ def run_node(t: Transport, ctx: RunContext, m: int, stop: StopCheck | None = Non
                 if k not in expected or len(fb.get(k, [])) < expected[k]:
                     break
                 del expected[k]
-                channel = node.select(k, fb.pop(k, []))
-                t.publish(sel_key, js({"frame": k, "channel": channel}))
+                cmd = node.command(k, fb.pop(k, []))
+                sel = {"frame": k, "channel": cmd.channel, "gate": cmd.gate_start}
+                t.publish(sel_key, js(sel | {"pointing": cmd.pointing_rad}))
                 selected = True
             else:
                 block = iqs.pop(k, None)

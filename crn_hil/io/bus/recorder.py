@@ -193,7 +193,7 @@ class BusRecorder:
         channels = [b.channel for b in blocks]
         metrics = frame_metrics(self.ctx.scenario, truth, full, state, inbox, channels)
         parts[catalog.METRICS] = [Part(topics.METRICS, FrameMetrics(k, metrics))]
-        self.out.write(k, parts)
+        self.out.write(k, parts, {int(m): why for m, why in done["dropped"].items()})
         self._bus_record(k, done)
         self.report.frames = k + 1
 

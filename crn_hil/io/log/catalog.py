@@ -51,8 +51,8 @@ if TYPE_CHECKING:
 # what one frame holds of a topic (the bus recorder waits for exactly this):
 # once: frame 0 only; frame: one; node: one per node; fused: one per node whose estimate
 # the CC fused (ctl/frame_done "fused", in that order); sent: the CC's feedback of the
-# frame (ctl/frame_done "feedback", in that order)
-PER = ("once", "frame", "node", "fused", "sent")
+# frame (ctl/frame_done "feedback", in that order); derived: 0+, made by the frame writer
+PER = ("once", "frame", "node", "fused", "sent", "derived")
 
 
 @dataclass(frozen=True)
@@ -102,6 +102,7 @@ def _iq_to_pb(m: IQBlock) -> pb.IQBlock:
         node=m.node,
         channel=m.channel,
         gate_start=m.gate_start,
+        pointing_rad=m.pointing_rad,
         cube_shape=m.cube.shape,
         cube=ci16_bytes(m.cube),
         cube_scale=m.cube_scale,
@@ -117,6 +118,7 @@ def _iq_from_pb(p: pb.IQBlock) -> IQBlock:
         node=p.node,
         channel=p.channel,
         gate_start=p.gate_start,
+        pointing_rad=p.pointing_rad,
         cube=ci16_array(p.cube, p.cube_shape),
         cube_scale=p.cube_scale,
         listen=ci16_array(p.listen, p.listen_shape),
@@ -182,6 +184,7 @@ def _truth_to_pb(m: FrameTruth) -> pb.FrameTruth:
         sinr=flat(m.sinr),
         chosen_sinr=flat(m.chosen_sinr),
         collided=flat(m.collided),
+        beam_gain=flat(m.beam_gain),
     )
 
 
@@ -194,6 +197,7 @@ def _truth_from_pb(p: pb.FrameTruth) -> FrameTruth:
         sinr=floats(p.sinr).reshape(tuple(p.sinr_shape)),
         chosen_sinr=floats(p.chosen_sinr),
         collided=np.array(p.collided[:], dtype=bool),
+        beam_gain=floats(p.beam_gain),
     )
 
 
@@ -272,6 +276,8 @@ PLOT_SCALARS_JSONSCHEMA = {
         "sinr_true_db": {"type": "array", "items": {"type": "number"}},
         "detected": {"type": "array", "items": {"type": "boolean"}},
         "collided": {"type": "array", "items": {"type": "boolean"}},
+        "node_state": {"type": "array", "items": {"type": "string"}},
+        "dwell_mode": {"type": "array", "items": {"type": ["string", "null"]}},
         "feedback_values": {"type": "integer"},
         "feedback_avg": {"type": "number"},
         "regret": {"type": "number"},
@@ -305,26 +311,27 @@ FEEDBACK = Entry(
 IQ = Entry(
     "/node/{m}/iq", "crn_hil.IQBlock", IQBlock, ProtoCodec(pb.IQBlock, _iq_to_pb, _iq_from_pb),
     "measurement", "1 per node per frame",
-    "node m's received IQ on its chosen channel (ci16 cube + passive-listening snippets)",
+    "node m's received IQ on its chosen channel, gate and beam (ci16 cube + "
+    "passive-listening snippets)",
     per="node", in_process=lambda rec, _: rec.emulated.blocks,
 )  # fmt: skip
 ESTIMATE = Entry(
     "/node/{m}/estimate", "crn_hil.NodeEstimate", NodeEstimate,
     plain(NodeEstimate, pb.NodeEstimate), "measurement", "1 per node per frame",
     "node m's estimate: range, radial velocity, sin(angle), SINR, detection, collision, "
-    "sensed power per channel",
+    "sensed power per channel; its gate and beam; its own track's dwell mode and losses",
     per="fused", in_process=lambda rec, _: rec.estimates,
 )  # fmt: skip
 STATE = Entry(
     "/cc/state", "crn_hil.TrackState", TrackState, plain(TrackState, pb.TrackState),
     "measurement", "1 per frame",
-    "fused CC track state (position, velocity, 4x4 covariance) and next range gates",
+    "fused CC track state (position, velocity, 4x4 covariance) and detections fused",
     in_process=lambda rec, _: [rec.state],
 )  # fmt: skip
 TRUTH = Entry(
     "/truth/frame", "crn_hil.FrameTruth", FrameTruth,
     ProtoCodec(pb.FrameTruth, _truth_to_pb, _truth_from_pb), "truth", "1 per frame",
-    "TRUTH: target position, ranges, true SINR matrix, chosen SINR, collisions",
+    "TRUTH: target position, ranges, true SINR matrix, chosen SINR, collisions, beam gains",
     in_process=lambda rec, _: [rec.emulated.truth],
 )  # fmt: skip
 METRICS = Entry(
@@ -348,8 +355,13 @@ RANGE_DOPPLER = Entry(
 SCALARS = Entry(
     "/viz/scalars", "crn_hil.PlotScalars", None,
     JsonCodec("crn_hil.PlotScalars", PLOT_SCALARS_JSONSCHEMA, dict, dict), "view", "1 per frame",
-    "plot scalars: SINR (est/true) and channel per node, F_a, regret, position error",
+    "plot scalars: SINR (est/true), channel and state per node, F_a, regret, position error",
     on_bus=False,
+)  # fmt: skip
+EVENTS = Entry(
+    "/viz/events", "foxglove.Log", None, ViewCodec("foxglove.Log"), "view", "0+ per frame",
+    "events (Log panel): commit, collisions, missed detections, timed-out nodes, track loss",
+    on_bus=False, per="derived",
 )  # fmt: skip
 RUN_INFO = Entry(
     None, "crn_hil.RunInfo", RunInfo,
@@ -360,6 +372,6 @@ RUN_INFO = Entry(
 
 CATALOG: tuple[Entry, ...] = (
     GEOMETRY, TAPE, FEEDBACK, IQ, ESTIMATE, STATE, TRUTH, METRICS,
-    SCENE, RANGE_DOPPLER, SCALARS, RUN_INFO,
+    SCENE, RANGE_DOPPLER, SCALARS, EVENTS, RUN_INFO,
 )  # fmt: skip
 RECORDED = tuple(e for e in CATALOG if e.pattern is not None)
