@@ -29,7 +29,6 @@ from crn_hil.app.recipe import run_recipe
 from crn_hil.app.simulate import plan_study, run_simulation
 from crn_hil.cli.main import cli
 from crn_hil.errors import SchedulerError
-from crn_hil.io.log.diff import first_difference
 from crn_hil.study.report_recipe import load_recipe
 
 distributed = pytest.importorskip("distributed")
@@ -101,12 +100,12 @@ def _outputs(out: Path) -> dict[str, bytes]:
 
 
 def _same_recordings(got: Path, want: Path) -> None:
-    """The two directories hold the two trials' recordings (and nothing else, no mark file),
-    message for message (the run metadata holds the wall-clock start time)."""
+    """The two directories hold the two trials' recordings, byte for byte, and nothing else
+    (no mark file left behind)."""
     names = ["trial-000.mcap", "trial-001.mcap"]
     assert sorted(p.name for p in got.iterdir()) == names
     for name in names:
-        assert first_difference(got / name, want / name) is None, name
+        assert (got / name).read_bytes() == (want / name).read_bytes(), name
 
 
 def test_a_report_on_the_cluster_writes_the_local_files(cluster, tmp_path, monkeypatch):
