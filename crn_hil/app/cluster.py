@@ -291,7 +291,7 @@ class RecipeCluster:
             return a[0], path.read_bytes() if path.exists() else None
 
         def keep(i: int, result: tuple[list, bytes | None]) -> tuple[list, bool]:
-            from crn_hil.io.files import write_atomic
+            from crn_hil.files import write_atomic
 
             results, data = result
             if data is not None:

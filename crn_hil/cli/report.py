@@ -59,7 +59,7 @@ def report(
 ):  # fmt: skip
     """Figures and tables from a study recipe (replays/*.toml) or from summary JSON files."""
     from crn_hil.app.report import make_report
-    from crn_hil.study.report import ReportError
+    from crn_hil.study.groups import ReportError
 
     cluster = cluster_spec(
         scheduler, scheduler_timeout, ship_recordings=ship_recordings, quiet=quiet
