@@ -91,3 +91,28 @@ def test_regret_fraction_is_share_of_optimal_utility():
 
     run = {"sinr_true_db": [[10.0, 0.0], [10.0, 0.0]], "regret": [0.0, 11.0]}
     assert regret_fraction(run) == pytest.approx(11.0 / 33.0)
+
+
+def test_study_rows_show_commit_and_both_convergence_frames():
+    from crn_hil.study.tables import study_headers, study_rows
+
+    def run(policy, commit, conv, conv_1db):
+        return {
+            "policy": policy, "regret": [1.0, 0.0], "cumulative_regret": [1.0, 1.0],
+            "sinr_true_db": [[0.0], [0.0]], "feedback_avg": [0.0, 0.0],
+            "position_error_m": [1.0, 2.0], "collisions": [0, 0], "commit_frame": commit,
+            "convergence_frame": conv, "convergence_frame_1db": conv_1db,
+        }  # fmt: skip
+
+    runs = [run("c-etc", 24, None, 30), run("c-etc", 40, 500, 60), run("c-etc", 100, None, None),
+            run("mc", None, None, None), {k: v for k, v in run("mc", 0, 0, 0).items()
+                                          if "frame" not in k}]  # fmt: skip
+    heads = study_headers()
+    rows = {r[0]: dict(zip(heads, r, strict=True)) for r in study_rows(runs)}
+    cetc = rows["c-etc"]
+    assert (cetc["commit_frame_med"], cetc["committed"]) == (40, "3/3")
+    assert (cetc["conv_frame_med"], cetc["converged"]) == (500, "1/3")
+    assert (cetc["conv_1db_med"], cetc["converged_1db"]) == (45, "2/3")
+    # a policy without a commit, and a summary written before the keys existed
+    mc = rows["mc"]
+    assert (mc["commit_frame_med"], mc["committed"], mc["converged_1db"]) == (None, "0/2", "0/2")

@@ -85,14 +85,21 @@ def regret_fraction(run: dict[str, Any]) -> float:
     return lost / (chosen + lost) if chosen + lost > 0 else 0.0
 
 
+def _present(runs: Sequence[dict[str, Any]], key: str) -> list[int]:
+    """The runs' values of ``key`` that are not null (a summary without the key has none)."""
+    return [r[key] for r in runs if r.get(key) is not None]
+
+
 def study_rows(runs: Sequence[dict[str, Any]], settle_frame: int = 150) -> list[list[Any]]:
     """One row per policy for a study: regret, F_a, error percentiles, convergence.
 
     Regret: mean over trials and frames of the per-frame regret, the mean and the median
     over trials of the final cumulative regret, and the median over trials of the regret
     fraction (:func:`regret_fraction`). Errors: percentiles over every frame of every trial,
-    whole run and from ``settle_frame`` on. Convergence: median over the trials that
-    converged (``convergence_frame`` not null) and how many did.
+    whole run and from ``settle_frame`` on. Commit and convergence (the three measures of
+    "converged"): the median ``commit_frame`` over the trials that committed, and the
+    median ``convergence_frame`` (within 5 % of the optimal utility) and
+    ``convergence_frame_1db`` over the trials that have one, each with how many do.
     """
     rows = []
     for policy in dict.fromkeys(r["policy"] for r in runs):
@@ -102,8 +109,9 @@ def study_rows(runs: Sequence[dict[str, Any]], settle_frame: int = 150) -> list[
         late = np.concatenate(
             [np.asarray(r["position_error_m"][settle_frame:], dtype=float) for r in rs]
         )
-        conv = [r.get("convergence_frame") for r in rs]
-        done = [c for c in conv if c is not None]
+        commit = _present(rs, "commit_frame")
+        done = _present(rs, "convergence_frame")
+        done_1db = _present(rs, "convergence_frame_1db")
         final = [r["cumulative_regret"][-1] for r in rs]
         rows.append(
             [
@@ -119,8 +127,12 @@ def study_rows(runs: Sequence[dict[str, Any]], settle_frame: int = 150) -> list[
                 _pct(late, 50),
                 _pct(late, 90),
                 float(np.mean([sum(r["collisions"]) for r in rs])),
+                float(np.median(commit)) if commit else None,
+                f"{len(commit)}/{len(rs)}",
                 float(np.median(done)) if done else None,
                 f"{len(done)}/{len(rs)}",
+                float(np.median(done_1db)) if done_1db else None,
+                f"{len(done_1db)}/{len(rs)}",
             ]
         )
     return rows
@@ -140,6 +152,10 @@ def study_headers(settle_frame: int = 150) -> list[str]:
         f"err_p50_m(k>={settle_frame})",
         f"err_p90_m(k>={settle_frame})",
         "collisions",
+        "commit_frame_med",
+        "committed",
         "conv_frame_med",
         "converged",
+        "conv_1db_med",
+        "converged_1db",
     ]
