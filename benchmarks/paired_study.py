@@ -3,6 +3,7 @@
     crn-hil simulate --study replays/paper.toml --summary-json paper30.json
     python benchmarks/paired_study.py paper30.json [--settle 150]
     python benchmarks/paired_study.py a.json b.json ... --pair h-etp:c-etp --pair random:oracle
+    python benchmarks/paired_study.py paper30.json --exclude-seed 26   # a sensitivity check
 
 Reads summary JSON files (``crn-hil simulate`` / ``replay`` / ``report``), labels each run by
 its policy and, where its parameters differ from the first run of that policy, by them
@@ -17,7 +18,10 @@ its policy and, where its parameters differ from the first run of that policy, b
    ``track_lost`` (total, and how many trials have any); the fraction of node-frames
    searching after a loss; the commit frame and both convergence frames (median over the
    trials that have one, and how many do);
-2. per ``--pair A:B``: the geometric mean of the per-trial error ratio A / B (frames >=
+2. per label with ``track_lost`` frames: how many are the CC's (position error beyond the
+   gate's half-width, ``--gate-half-m``) and how many only a node's own loss (searching),
+   and the trials that have any, as seed:frames;
+3. per ``--pair A:B``: the geometric mean of the per-trial error ratio A / B (frames >=
    settle) and the mean paired difference of the regret fraction A - B, each with its
    interval, and which way the interval separates (or ``overlaps 1`` / ``overlaps 0``).
 
@@ -38,8 +42,9 @@ from crn_hil.study.stats import bootstrap_value
 from crn_hil.study.tables import regret_fraction
 
 DEFAULT_PAIRS = [
-    "c-etp:oracle", "h-etp:c-etp", "c-etc:h-etp", "etp:h-etp", "c-etc:etp",
-    "random:oracle", "random:c-etc", "random:etp", "mc:random", "mc:oracle",
+    "c-etp:oracle", "h-etp:c-etp", "c-etc:h-etp", "etp:h-etp", "c-etc:etp", "c-etp:c-etc",
+    "random:oracle", "random:c-etp", "random:h-etp", "random:c-etc", "random:etp", "mc:random",
+    "mc:oracle",
 ]  # fmt: skip
 
 
@@ -51,7 +56,7 @@ def _late_mean(run: dict[str, Any], settle: int) -> float:
 
 def _median_n(values: list[Any]) -> str:
     have = [v for v in values if v is not None]
-    med = f"{np.median(have):.0f}" if have else "-"
+    med = f"{np.median(have):g}" if have else "-"
     return f"{med} ({len(have)})"
 
 
@@ -60,8 +65,10 @@ def _ci(values: list[float], geometric: bool = False, fmt: str = ".3f") -> str:
     return f"{c:{fmt}} [{lo:{fmt}}, {hi:{fmt}}]"
 
 
-def load_labels(paths: list[Path]) -> dict[str, dict[int, dict[str, Any]]]:
-    """label -> seed -> run, over the seeds every label has."""
+def load_labels(
+    paths: list[Path], exclude: frozenset[int] = frozenset()
+) -> dict[str, dict[int, dict[str, Any]]]:
+    """label -> seed -> run, over the seeds every label has, less ``exclude``."""
     groups: dict[str, Group] = {}
     labels: dict[str, dict[int, dict[str, Any]]] = {}
     for path in paths:
@@ -69,7 +76,7 @@ def load_labels(paths: list[Path]) -> dict[str, dict[int, dict[str, Any]]]:
         for r in doc["runs"]:
             g = groups.setdefault("main", Group(doc["scenario"]))
             labels.setdefault(g.label(r), {})[int(r["seed"])] = r
-    common = set.intersection(*(set(v) for v in labels.values()))
+    common = set.intersection(*(set(v) for v in labels.values())) - exclude
     return {lab: {s: runs[s] for s in sorted(common)} for lab, runs in labels.items()}
 
 
@@ -112,6 +119,24 @@ def policy_table(labels: dict[str, dict[int, dict[str, Any]]], settle: int) -> N
         )
 
 
+def loss_table(labels: dict[str, dict[int, dict[str, Any]]], gate_half_m: float) -> None:
+    print(f"\n{'label':>16} {'lost frames':>11} {'CC beyond gate':>14} {'node only':>9}  "
+          "trials with a loss (seed:lost frames/CC beyond gate)")  # fmt: skip
+    for label, by_seed in labels.items():
+        total = cc = node = 0
+        where = []
+        for seed, r in by_seed.items():
+            lost = np.array([bool(x) for x in r.get("track_lost") or []])
+            if not lost.any():
+                continue
+            err = np.array([np.inf if v is None else v for v in r["position_error_m"]])
+            beyond = lost & (err > gate_half_m)
+            total, cc, node = total + lost.sum(), cc + beyond.sum(), node + (lost & ~beyond).sum()
+            where.append(f"{seed}:{lost.sum()}/{beyond.sum()}")
+        if total:
+            print(f"{label:>16} {total:11d} {cc:14d} {node:9d}  {' '.join(where)}")
+
+
 def _verdict(c_lo_hi: tuple[float, float, float], neutral: float) -> str:
     _, lo, hi = c_lo_hi
     if hi < neutral:
@@ -143,12 +168,18 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("summaries", type=Path, nargs="+")
     ap.add_argument("--settle", type=int, default=150)
+    ap.add_argument("--exclude-seed", type=int, action="append", default=[],
+                    help="leave this seed out of every label (repeatable)")  # fmt: skip
+    ap.add_argument("--gate-half-m", type=float, default=165.0, help="the track_lost radius")
     ap.add_argument("--pair", action="append", help="A:B (repeatable; default: the paper's)")
     args = ap.parse_args()
-    labels = load_labels(args.summaries)
+    labels = load_labels(args.summaries, frozenset(args.exclude_seed))
     n = len(next(iter(labels.values())))
-    print(f"{', '.join(map(str, args.summaries))}: {n} paired trials, frames >= {args.settle}")
+    left_out = f", seeds {args.exclude_seed} left out" if args.exclude_seed else ""
+    print(f"{', '.join(map(str, args.summaries))}: {n} paired trials{left_out}, "
+          f"frames >= {args.settle}")  # fmt: skip
     policy_table(labels, args.settle)
+    loss_table(labels, args.gate_half_m)
     pair_table(labels, args.pair or DEFAULT_PAIRS, args.settle)
 
 

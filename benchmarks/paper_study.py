@@ -1,4 +1,4 @@
-"""The paper study: replays/paper.toml, an MC long run and the no-ordering study.
+"""The paper study: replays/paper.toml, an MC long run (loop profile) and the no-ordering study.
 
     python benchmarks/paper_study.py                 # 30 trials, as in the recipe
     python benchmarks/paper_study.py --trials 5      # a shorter look
@@ -22,6 +22,7 @@ import numpy as np
 from crn_hil.run.convergence import convergence_frame
 from crn_hil.run.simulation import simulate_trials
 from crn_hil.run.summary import build_summary, write_summary
+from crn_hil.scenario import load_scenario
 from crn_hil.study.recipe import load_study
 from crn_hil.study.tables import format_table, study_headers, study_rows
 
@@ -48,8 +49,10 @@ def run_study(path: Path, trials: int | None, out: Path) -> dict:
 
 
 def run_mc_long(frames: int, trials: int, seed: int, out: Path) -> None:
+    # the paper's straight path leaves the nodes' unambiguous range long before 3500 frames
+    # (the scenario refuses it); the loop profile keeps the target over the area
     study = load_study(REPO / "replays" / "paper.toml")
-    scenario = study.scenario.with_frames(frames)
+    scenario = load_scenario("loop").with_frames(frames)
     t = time.perf_counter()
     results = simulate_trials(scenario, ["mc"], trials, seed, study.params)
     wall = time.perf_counter() - t

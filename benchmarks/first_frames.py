@@ -1,0 +1,61 @@
+"""What the nodes and the CC do in a run's first frames: every detection and the fused error.
+
+    python benchmarks/first_frames.py --seed 26 --policy c-etc --frames 4
+
+Per frame: each detecting node's dwell mode, measured range, sine of the angle off its beam
+and that sine's sigma, the beam's pointing, and the two-way beam gain towards the true
+target (from the emulator's truth: 1 on boresight, below about 0.03 outside the main lobe);
+then the CC's position error and NEES (the summary's ``nees``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+
+import numpy as np
+
+from crn_hil.run.engine import run_trial
+from crn_hil.scenario import load_scenario
+
+
+class Frames:
+    def __init__(self) -> None:
+        self.records: list = []
+
+    def on_frame(self, rec) -> None:
+        self.records.append(rec)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--scenario", default="paper")
+    ap.add_argument("--policy", default="c-etc")
+    ap.add_argument("--seed", type=int, default=26)
+    ap.add_argument("--frames", type=int, default=4)
+    args = ap.parse_args()
+    s = load_scenario(args.scenario).with_frames(args.frames)
+    w = Frames()
+    pf = run_trial(s, args.policy, seed=args.seed, observer=w).per_frame
+    print(f"scenario {s.name}, policy {args.policy}, seed {args.seed}")
+    for rec in w.records:
+        truth = rec.emulated.truth
+        for e in rec.estimates:
+            if not e.detected:
+                continue
+            print(
+                f"frame {rec.frame} node {e.node} {e.dwell_mode:>6}: range {e.range_m:9.2f} m "
+                f"(true {truth.ranges_m[e.node]:9.2f}), sin angle {e.sin_angle:+.4f} "
+                f"(sigma {e.sin_angle_sigma:.2e}), "
+                f"pointing {math.degrees(e.pointing_rad):7.2f} deg, "
+                f"beam gain to target {truth.beam_gain[e.node]:.2e} "
+                f"({10 * np.log10(truth.beam_gain[e.node]):.1f} dB)"
+            )
+        print(
+            f"frame {rec.frame}: CC error {pf['position_error_m'][rec.frame]:.2f} m, "
+            f"NEES {pf['nees'][rec.frame]:.3g}"
+        )
+
+
+if __name__ == "__main__":
+    main()
