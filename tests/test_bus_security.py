@@ -150,14 +150,20 @@ def _first_block(ctx):
         (
             "frame_done",
             b'{"frame": 0, "missing": [1, 1], "late_s": 0, "held_s": 0.1, "held_by": null, '
-            b'"fused": [], "feedback": []}',
+            b'"fused": [], "dropped": {}, "feedback": []}',
             "invalid missing",
         ),  # fmt: skip
         (
             "frame_done",
             b'{"frame": 0, "missing": [], "late_s": -1, "held_s": 0, "held_by": 7, '
-            b'"fused": [], "feedback": []}',
+            b'"fused": [], "dropped": {}, "feedback": []}',
             "invalid late_s, held_by",
+        ),  # fmt: skip
+        (
+            "frame_done",
+            b'{"frame": 0, "missing": [], "late_s": 0, "held_s": 0, "held_by": null, '
+            b'"fused": [], "dropped": {"01": "gone", "2": "bored"}, "feedback": []}',
+            "invalid dropped",
         ),  # fmt: skip
         (
             "emitted",
@@ -195,7 +201,8 @@ def test_every_control_message_of_a_run_passes():
             "late_s": 0.012,
             "held_s": 1.5,
             "held_by": None,
-            "fused": [0, 1, 2],
+            "fused": [0, 2],
+            "dropped": {"1": "gone"},
             "feedback": [1],
         },  # fmt: skip
         "written": {"frames": k},

@@ -265,6 +265,9 @@ class _CoordinatorLoop:
         nodes = [e.node for e in fused]
         missing = [m for m in range(self.ctx.nodes) if m not in nodes]
         header = {"frame": rel.frame, "missing": missing, "fused": nodes}
+        # the nodes dropped in this frame, for the recording's events
+        drops = self.report.dropped.items()
+        header["dropped"] = {str(m): why for m, (f, why) in sorted(drops) if f == rel.frame}
         header |= {"late_s": round(late_s, 6), "held_s": round(hold.s, 6), "held_by": hold.by}
         self.t.publish(self.ctx.ctl("frame_done"), js(header | {"feedback": _addressees(rel)}))
         self.report.frames = rel.frame + 1
