@@ -1,5 +1,5 @@
 """Per-frame and per-run diagnostics: detections, track loss, NEES and its consistency, the
-commit frame, convergence at 5 % and 1 dB; the summary carries every key the README
+commit frame, convergence at 5 % and 1 dB; the summary carries every key docs/summary.md
 documents; the recorded metrics round-trip; a long run is finite and warning-free."""
 
 import dataclasses
@@ -27,7 +27,7 @@ from crn_hil.run.metrics import (
 from crn_hil.run.summary import build_summary
 from crn_hil.scenario_files import load_scenario
 
-README = Path(__file__).resolve().parents[1] / "README.md"
+SUMMARY_DOC = Path(__file__).resolve().parents[1] / "docs" / "summary.md"
 
 
 def _truth(target=(100.0, 200.0), velocity=(10.0, 0.0)) -> FrameTruth:
@@ -127,8 +127,8 @@ def test_convergence_within_one_db_is_looser_than_five_percent():
     assert 10 * math.log10(1 - TOLERANCE_1DB) == pytest.approx(-1.0)
 
 
-def _readme_run_keys() -> set[str]:
-    text = README.read_text()
+def _documented_run_keys() -> set[str]:
+    text = SUMMARY_DOC.read_text()
     table = text[text.index("Per run (K = frames") :]
     table = table[: table.index("\n\n", table.index("| key |"))]
     keys = set()
@@ -142,7 +142,7 @@ def test_summary_has_every_documented_run_key_and_no_other(quick):
 
     r = run_trial(quick.with_frames(30), "c-etc", seed=0)
     entry = build_summary(quick, 0, [r])["runs"][0]
-    assert set(entry) == _readme_run_keys()
+    assert set(entry) == _documented_run_keys()
     assert len(entry["detected"]) == 30 and len(entry["detected"][0]) == quick.network.nodes
     assert entry["detecting_nodes"] == [sum(d) for d in entry["detected"]]
 
