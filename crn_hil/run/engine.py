@@ -1,28 +1,48 @@
-"""Lockstep engine: one trial, frame by frame, every actor in this process.
+"""Lockstep engine: B independent runs, frame by frame, every actor in this process.
 
-Per frame k: each node commands its channel (its policy half, from the CC's release), its
-range gate and its beam (its own track) -> the emulator builds the IQ -> nodes estimate and
-update their own tracks -> the CC fuses and runs its policy half -> the release of k+1.
-The actors come from ``RunSetup``, as in a distributed run; an ``observer`` (the recorder)
-sees every message; metrics use truth only after the frame.
+Per frame k, in every run: each node commands its channel (its policy half, from the CC's
+release), its range gate and its beam (its own track) -> the emulator builds the IQ ->
+nodes estimate and update their own tracks -> the CC fuses and runs its policy half -> the
+release of k+1. The actors come from ``RunSetup``, as in a distributed run; an ``observer``
+(the recorder) sees every message; metrics use truth only after the frame.
+
+The runs of a batch (any mix of trials, policies and parameters) are independent: each
+has its own actors on its own generators, and what they share is read-only or keyed by
+frame. Per frame the node signal processing of every run's blocks runs in one batched call
+per scenario (``NodeProcessor.process_many`` acts along each block's own axes, so a block's
+estimate does not depend on the others in the call); the runs of one trial that are given
+no interference source share one synthesised source, and a recorded tape handed to several
+runs is read once for all of them. So each run's result and messages are those of the run
+alone (``run_trial``, which is a batch of one).
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any, Protocol
 
-from crn_hil.messages import Feedback, NodeCommand, NodeEstimate, TrackState
+from crn_hil.messages import Feedback, IQBlock, NodeCommand, NodeEstimate, TrackState
 from crn_hil.rf.emulator import EmulatorOutput
-from crn_hil.rf.geometry import Geometry
-from crn_hil.rf.interference import InterferenceSource
+from crn_hil.rf.geometry import Geometry, make_geometry
+from crn_hil.rf.interference import InterferenceSource, SynthesizedInterference, TapeFrame
 from crn_hil.run.metrics import TrialResult, frame_metrics
-from crn_hil.run.node import process_all
+from crn_hil.run.node import take_estimates
 from crn_hil.run.setup import RunSetup
 from crn_hil.scenario import Scenario
 
-__all__ = ["FrameRecord", "Observer", "TrialResult", "run_trial"]
+__all__ = [
+    "FrameRecord",
+    "Observer",
+    "RunInputs",
+    "TrialResult",
+    "auto_batch_size",
+    "run_batch",
+    "run_trial",
+]
+
+#: what the runs of one lockstep batch may hold in per-frame work arrays (auto batch size)
+BATCH_MEMORY_BYTES = 512 << 20
 
 
 @dataclass
@@ -43,6 +63,176 @@ class Observer(Protocol):
     def on_frame(self, record: FrameRecord) -> None: ...
 
 
+@dataclass(frozen=True, eq=False)
+class RunInputs:
+    """One run of a batch: ``policy_id`` with ``params`` on ``scenario``, trial seed ``seed``.
+
+    ``source``: the interference (default synthesised from the seed; one source may serve
+    several runs of a batch, e.g. a recording's tape for every policy replayed on it);
+    ``geometry`` (default drawn from the seed) lets a replay keep the recorded node
+    positions and target path; ``observer`` sees the run's every frame."""
+
+    scenario: Scenario
+    policy_id: str
+    seed: int
+    trial: int = 0
+    params: dict[str, Any] | None = None
+    source: InterferenceSource | None = None
+    geometry: Geometry | None = None
+    observer: Observer | None = None
+
+
+class _RecentFrames:
+    """One source's frames served to several runs in lockstep: each frame is made once
+    and kept while a run may still ask for it (the oracle's emulator looks one ahead)."""
+
+    def __init__(self, source: InterferenceSource):
+        self.source = source
+        self._kept: dict[int, TapeFrame] = {}
+
+    def frame(self, k: int) -> TapeFrame:
+        tape = self._kept.get(k)
+        if tape is None:
+            tape = self.source.frame(k)
+            self._kept = {f: t for f, t in self._kept.items() if f >= k - 2}
+            self._kept[k] = tape
+        return tape
+
+
+class _Run:
+    """A run's live actors between frames, and what it has produced so far."""
+
+    def __init__(self, inputs: RunInputs, source: InterferenceSource | None):
+        s = inputs.scenario
+        setup = RunSetup.build(s, inputs.policy_id, inputs.seed, inputs.params, inputs.geometry)
+        self.scenario = s
+        self.frames = setup.frames
+        self.observer = inputs.observer
+        self.emulator = setup.emulator(source)
+        self.nodes = setup.nodes()
+        self.cc = setup.coordinator()
+        self.release = self.cc.start(self.emulator.first_truth())
+        self.result = TrialResult(inputs.policy_id, inputs.trial, inputs.seed, setup.params)
+        self._commands: tuple[NodeCommand, ...] = ()
+        self._emulated = None
+
+    def emulate(self, k: int) -> list[IQBlock]:
+        """Frame ``k``'s commands and IQ; returns the blocks for the node processing."""
+        release = self.release
+        self._commands = tuple(node.command(k, release.for_node(node.id)) for node in self.nodes)
+        self._emulated = self.emulator.step(k, self._commands)
+        return self._emulated.output.blocks
+
+    def conclude(self, k: int, measured: Sequence[NodeEstimate]) -> None:
+        """The rest of frame ``k`` from the nodes' measured estimates: own tracks and
+        policy halves, the CC, the metrics, the observer."""
+        emulated, commands = self._emulated, self._commands
+        out = emulated.output
+        estimates = take_estimates(self.nodes, measured)
+        state, next_release = self.cc.step(k, estimates, emulated.truth_next)
+        inbox = list(self.release.inbox)
+        channels = tuple(c.channel for c in commands)
+        metrics = frame_metrics(self.scenario, out.truth, estimates, state, inbox, channels)
+        self.result.append(metrics)
+        if self.observer is not None:
+            record = FrameRecord(k, channels, commands, inbox, out, estimates, state, metrics)
+            self.observer.on_frame(record)
+        self.release = next_release
+        self._emulated = None
+        if k + 1 == self.frames:
+            self.result.finish()
+
+
+def _sources(runs: Sequence[RunInputs]) -> list[RunInputs]:
+    """The runs with every source filled in: a given source served through one frame cache
+    per source object; runs of one trial without a source (same scenario, seed and
+    geometry) on one synthesised source, with the geometry it was drawn on."""
+    given: dict[int, _RecentFrames] = {}
+    made: list[tuple[Scenario, int, Geometry | None, Geometry, _RecentFrames]] = []
+    out = []
+    for r in runs:
+        if r.source is not None:
+            cache = given.setdefault(id(r.source), _RecentFrames(r.source))
+            out.append(_with(r, cache, r.geometry))
+            continue
+        same = [m for m in made if m[1] == r.seed and m[2] is r.geometry and m[0] == r.scenario]
+        if not same:
+            geometry = r.geometry if r.geometry is not None else make_geometry(r.scenario, r.seed)
+            cache = _RecentFrames(SynthesizedInterference(r.scenario, r.seed, geometry))
+            same = [(r.scenario, r.seed, r.geometry, geometry, cache)]
+            made += same
+        out.append(_with(r, same[0][4], same[0][3]))
+    return out
+
+
+def _with(r: RunInputs, source: InterferenceSource, geometry: Geometry | None) -> RunInputs:
+    return RunInputs(
+        r.scenario, r.policy_id, r.seed, r.trial, r.params, source, geometry, r.observer
+    )
+
+
+def _lockstep(runs: Sequence[RunInputs], progress: Callable[[int], None] | None) -> list:
+    """Step ``runs`` together to the end of the longest; their results in order."""
+    live = [_Run(r, r.source) for r in runs]
+    results = [run.result for run in live]
+    # one processor per distinct scenario: the node processing depends only on it
+    groups: list[tuple[Scenario, Any, list[_Run]]] = []
+    for run in live:
+        for scenario, _, members in groups:
+            if scenario == run.scenario:
+                members.append(run)
+                break
+        else:
+            groups.append((run.scenario, run.nodes[0].processor, [run]))
+    for k in range(max(run.frames for run in live)):
+        for _, processor, members in groups:
+            active = [run for run in members if k < run.frames]
+            blocks = [b for run in active for b in run.emulate(k)]
+            measured = processor.process_many(blocks) if blocks else []
+            at = 0
+            for run in active:
+                n = len(run.nodes)
+                run.conclude(k, measured[at : at + n])
+                at += n
+                if progress is not None:
+                    progress(1)
+    return results
+
+
+def auto_batch_size(runs: Sequence[RunInputs], memory_bytes: int = BATCH_MEMORY_BYTES) -> int:
+    """How many of ``runs`` to step together: all of them, unless their per-frame work
+    arrays (the node processing's buffers and spectra, the emulator's cubes; about ten
+    complex64 copies of each node's padded block) would exceed ``memory_bytes``."""
+    if not runs:
+        return 1
+    per_run = 0
+    for r in runs:
+        s = r.scenario
+        fast = 1 << max(s.radar.gate_samples + s.pulse_samples - 1, 1).bit_length()
+        block = 2 * s.radar.dwell_pulses * fast * 8
+        per_run = max(per_run, 10 * s.network.nodes * block)
+    return max(1, min(len(runs), memory_bytes // per_run))
+
+
+def run_batch(
+    runs: Sequence[RunInputs],
+    progress: Callable[[int], None] | None = None,
+    batch: int | None = None,
+) -> list[TrialResult]:
+    """The results of ``runs`` (independent of each other), in their order; each is
+    bit-identical to running it alone. ``batch``: how many runs step together (default
+    ``auto_batch_size``; 1 runs them one after the other). ``progress`` gets 1 per frame
+    of each run."""
+    if not runs:
+        return []
+    size = auto_batch_size(runs) if batch is None else max(1, int(batch))
+    filled = _sources(runs)
+    out: list[TrialResult] = []
+    for i in range(0, len(filled), size):
+        out += _lockstep(filled[i : i + size], progress)
+    return out
+
+
 def run_trial(
     scenario: Scenario,
     policy_id: str,
@@ -58,25 +248,5 @@ def run_trial(
 
     ``geometry`` (default: drawn from ``seed``) lets a replay keep the recorded node
     positions and target path while ``seed`` changes the noise and the policies' draws."""
-    run = RunSetup.build(scenario, policy_id, seed, params, geometry)
-    emulator, nodes, cc = run.emulator(source), run.nodes(), run.coordinator()
-    release = cc.start(emulator.first_truth())
-    result = TrialResult(policy_id, trial, seed, run.params)
-    for k in range(run.frames):
-        commands = tuple(node.command(k, release.for_node(node.id)) for node in nodes)
-        channels = tuple(c.channel for c in commands)
-        emulated = emulator.step(k, commands)
-        out = emulated.output
-        estimates = process_all(nodes, out.blocks)
-        state, next_release = cc.step(k, estimates, emulated.truth_next)
-        inbox = list(release.inbox)
-        metrics = frame_metrics(scenario, out.truth, estimates, state, inbox, channels)
-        result.append(metrics)
-        if observer is not None:
-            record = FrameRecord(k, channels, commands, inbox, out, estimates, state, metrics)
-            observer.on_frame(record)
-        if progress is not None:
-            progress(1)
-        release = next_release
-    result.finish()
-    return result
+    inputs = RunInputs(scenario, policy_id, seed, trial, params, source, geometry, observer)
+    return run_batch([inputs], progress, batch=1)[0]

@@ -38,12 +38,15 @@ class Node:
 
 def process_all(nodes: Sequence[Node], blocks: Sequence[IQBlock]) -> list[NodeEstimate]:
     """``node.process(block)`` for every pair, with the signal processing batched over the
-    nodes (bit-identical to one at a time; see ``NodeProcessor.process_many``). Each
-    estimate goes to the node's own track (which adds its state to it), then to its
-    policy half."""
+    nodes (bit-identical to one at a time; see ``NodeProcessor.process_many``)."""
     if not nodes:
         return []
-    measured = nodes[0].processor.process_many(blocks)
+    return take_estimates(nodes, nodes[0].processor.process_many(blocks))
+
+
+def take_estimates(nodes: Sequence[Node], measured: Sequence[NodeEstimate]) -> list[NodeEstimate]:
+    """Hand each node its measured estimate: it goes to the node's own track (which adds
+    its state to it), then to its policy half; returns what the nodes report."""
     estimates = []
     for node, estimate in zip(nodes, measured, strict=True):
         estimate = node.track.observe(estimate)
