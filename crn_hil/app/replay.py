@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import tempfile
 from collections.abc import Callable, Sequence
+from contextlib import ExitStack
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -161,42 +162,40 @@ def plan_replay(
     )
 
 
-def run_plan(plan: ReplayPlan, progress: Callable[[int], None] | None = None) -> list[TrialResult]:
-    """Replay every policy of ``plan`` in turn (in-process, or with ``plan.bus == "zenoh"``
-    as distributed processes, one process group per policy)."""
+def run_plan(
+    plan: ReplayPlan, progress: Callable[[int], None] | None = None, batch: int | None = None
+) -> list[TrialResult]:
+    """Replay every policy of ``plan``: in-process, all policies stepping together on one
+    reading of the tape (``crn_hil.run.engine.run_batch``; ``batch`` policies at a time,
+    default all within its memory bound, 1 = one after the other), or with ``plan.bus ==
+    "zenoh"`` as distributed processes, one process group per policy."""
     if plan.bus == "zenoh":
         return _run_plan_zenoh(plan, progress)
     from crn_hil.io.log.frame_writer import FrameLogger
     from crn_hil.io.log.tape import RecordedTape, recorded_geometry
     from crn_hil.io.log.writer import RunLogWriter
-    from crn_hil.run.engine import run_trial
+    from crn_hil.run.engine import RunInputs, run_batch
 
     info = plan.log.info
     geometry = recorded_geometry(plan.log)
-    results = []
-    for pid in plan.policies:
-        tape = RecordedTape(plan.log, plan.scenario, plan.frames)
-        try:
-            kwargs: dict[str, Any] = dict(
-                trial=info.trial,
-                params=plan.params[pid],
-                source=tape,
-                progress=progress,
-                geometry=geometry,
-            )
-            dst = plan.outputs.get(pid)
-            if dst is None:
-                results.append(run_trial(plan.scenario, pid, plan.seed, **kwargs))
-                continue
-            run_info = _replay_info(plan, pid)
-            # existence was checked by plan_replay; a failed replay leaves no partial file
-            with RunLogWriter(dst, force=True, keep_partial=False) as w:
-                w.start(run_info)
-                logger = FrameLogger(w, plan.scenario, geometry, views_on=plan.views)
-                results.append(run_trial(plan.scenario, pid, plan.seed, observer=logger, **kwargs))
-        finally:
-            tape.close()
-    return results
+    tape = RecordedTape(plan.log, plan.scenario, plan.frames)
+    try:
+        with ExitStack() as files:
+            runs = []
+            for pid in plan.policies:
+                logger = None
+                dst = plan.outputs.get(pid)
+                if dst is not None:
+                    # existence was checked by plan_replay; a failed replay leaves no file
+                    w = files.enter_context(RunLogWriter(dst, force=True, keep_partial=False))
+                    w.start(_replay_info(plan, pid))
+                    logger = FrameLogger(w, plan.scenario, geometry, views_on=plan.views)
+                params = plan.params[pid]
+                runs.append(RunInputs(plan.scenario, pid, plan.seed, info.trial, params, tape,
+                                      geometry, logger))  # fmt: skip
+            return run_batch(runs, progress, batch)
+    finally:
+        tape.close()
 
 
 def _replay_info(plan: ReplayPlan, pid: str) -> RunInfo:
@@ -278,6 +277,7 @@ def replay_recording(
     force: bool = False,
     bus: str = "inproc",
     views: bool | None = None,
+    batch: int | None = None,
 ) -> list[TrialResult]:
     """Replay ``policies`` (ids, or "all") on the recording at ``path``.
 
@@ -287,8 +287,10 @@ def replay_recording(
     parameters. ``out``: write each replay as a recording (one policy: that path; several:
     ``<stem>-<policy>.mcap``); an existing file is refused unless ``force``; ``views``: write
     the Foxglove /viz/* topics (default: if the recording has them). ``progress`` is
-    called with 1 per frame replayed. Returns one TrialResult per policy, in order.
-    Raises RecordingError / PolicyError / TransportError (nothing written) on bad input."""
+    called with 1 per frame replayed. ``batch``: policies stepped together on one reading
+    of the tape (default all, within a memory bound; 1 = one after the other). Returns one
+    TrialResult per policy, in order. Raises RecordingError / PolicyError / TransportError
+    (nothing written) on bad input."""
     plan = plan_replay(
         path,
         policies,
@@ -300,7 +302,7 @@ def replay_recording(
         bus=bus,
         views=views,
     )
-    return run_plan(plan, progress)
+    return run_plan(plan, progress, batch)
 
 
 __all__ = [

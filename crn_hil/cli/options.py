@@ -31,6 +31,15 @@ frames_option = click.option(
     default=None,
     help="Override the scenario's frame count.",
 )
+batch_option = click.option(
+    "--batch",
+    type=click.IntRange(min=1),
+    default=None,
+    metavar="N",
+    help="Runs stepped together in one batched engine (each run's result is the same "
+    "bytes as alone). Default: every run, within a 512 MiB bound on the per-frame arrays; "
+    "1 = one run after the other.",
+)
 param_option = click.option(
     "--param",
     "param_specs",

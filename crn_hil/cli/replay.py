@@ -7,7 +7,7 @@ import time
 import click
 
 from crn_hil.app.replay import BUSES, plan_replay, replay_source, run_plan
-from crn_hil.cli.options import param_option, parse_params
+from crn_hil.cli.options import batch_option, param_option, parse_params
 
 
 @click.command()
@@ -40,7 +40,8 @@ from crn_hil.cli.options import param_option, parse_params
     default=None,
     metavar="REPLAY.mcap",
     help="Write the replay as a full log (same format as a recording). With several "
-    "policies: REPLAY-<policy>.mcap each.",
+    "policies, one file per policy named after REPLAY with the policy id before the "
+    "suffix: --out r.mcap --policy all writes r-oracle.mcap, r-c-etc.mcap, ... .",
 )
 @click.option("--force", is_flag=True, help="Overwrite existing --out and --summary-json files.")
 @click.option(
@@ -63,9 +64,21 @@ from crn_hil.cli.options import param_option, parse_params
     default=None,
     help="Write the derived Foxglove /viz/* topics to --out (default: as the recording).",
 )
+@batch_option
 @click.option("--quiet", is_flag=True, help="No progress bar.")
 def replay(
-    recording, policies, seed, frames, param_specs, out, force, summary_json, bus, views, quiet
+    recording,
+    policies,
+    seed,
+    frames,
+    param_specs,
+    out,
+    force,
+    summary_json,
+    bus,
+    views,
+    batch,
+    quiet,
 ):
     """Replay channel-selection policies on the interference recorded in RUN.mcap.
 
@@ -95,7 +108,7 @@ def replay(
     total = len(plan.policies) * plan.frames
     t0 = time.perf_counter()
     with tqdm(total=total, unit="frame", disable=quiet, desc="replay", leave=False) as bar:
-        results = run_plan(plan, progress=bar.update)
+        results = run_plan(plan, progress=bar.update, batch=batch)
     wall = time.perf_counter() - t0
     summary = build_summary(plan.scenario, plan.seed, results)
     summary["replay"] = replay_source(plan)

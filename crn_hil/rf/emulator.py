@@ -56,6 +56,36 @@ class EmulatorOutput:
     truth: FrameTruth
 
 
+@dataclass(frozen=True, eq=False)
+class ReceiverDraws:
+    """A frame's receiver draws: the cube's thermal noise (M, 2, P, G), the passive
+    listening blocks quantised (M, N, S, 2) with their scales, and the echo phases (M,).
+    Read-only: they are shared."""
+
+    noise: np.ndarray
+    listen_q: np.ndarray
+    listen_scales: list[float]
+    phi0: np.ndarray
+
+
+class DrawCache:
+    """The receiver draws of recent frames, shared by the emulators of runs with one
+    scenario, seed and interference source (the policies of one trial): the draws depend
+    on nothing else, so they are made once per frame for all of them."""
+
+    def __init__(self):
+        self._kept: dict[int, ReceiverDraws] = {}
+
+    def get(self, frame: int, make) -> ReceiverDraws:
+        """Frame ``frame``'s draws, made by ``make()`` the first time they are asked for."""
+        draws = self._kept.get(frame)
+        if draws is None:
+            draws = make()
+            self._kept = {f: d for f, d in self._kept.items() if f >= frame - 1}
+            self._kept[frame] = draws
+        return draws
+
+
 def true_sinr_matrix(
     scenario: Scenario, geometry: Geometry, tape: TapeFrame, frame: int
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -87,8 +117,15 @@ class Emulator:
     """Builds every node's received IQ for a frame; ``step`` depends only on its inputs."""
 
     def __init__(
-        self, scenario: Scenario, seed: int, geometry: Geometry, source: InterferenceSource
+        self,
+        scenario: Scenario,
+        seed: int,
+        geometry: Geometry,
+        source: InterferenceSource,
+        draws: DrawCache | None = None,
     ):
+        """``draws``: shared with other emulators of this scenario, seed and source (default
+        this emulator's own)."""
         self.s = scenario
         self.seed = seed
         self.geo = geometry
@@ -105,6 +142,7 @@ class Emulator:
         self.per_pulse_envelope = walk_m > 0.1 * scenario.range_bin_m
         self._tapes: dict[int, TapeFrame] = {}
         self._sinr: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self._draws = DrawCache() if draws is None else draws
 
     def tape(self, frame: int) -> TapeFrame:
         """The source's frame, kept for one more frame (the oracle looks one frame ahead)."""
@@ -226,12 +264,9 @@ class Emulator:
         rows = np.arange(m_count)
         i_w = tape.interference_power_w[rows, ch]
         p_y = sinr[rows, ch] * (i_w + noise_w)
-        # one generator per frame, drawn in a fixed order (cube noise, listening noise, echo
-        # phases); node m always takes slice m of each draw
-        rng = keyed_rng(self.seed, "receiver", frame)
-        y = complex_gaussian(rng, (m_count, 2, self.P, self.G), noise_w)
-        listen = self._listen(tape, rng)
-        phi0 = rng.uniform(0, 2 * np.pi, m_count)
+        draws = self._draws.get(frame, lambda: self._receiver_draws(frame, tape))
+        y = draws.noise.copy()
+        phi0 = draws.phi0
         amp_i = np.sqrt(tape.node_gain[rows, ch]).astype(np.float32)
         y += tape.cubes[ch] * amp_i[:, None, None, None]
         amp = np.sqrt(p_y / 2)
@@ -258,8 +293,20 @@ class Emulator:
             collided=collided,
             beam_gain=beam_gain,
         )
-        blocks = self._blocks(frame, ch, gt, pointing, y, listen)
+        blocks = self._blocks(frame, ch, gt, pointing, y, draws)
         return EmulatorOutput(blocks, tape, truth)
+
+    def _receiver_draws(self, frame: int, tape: TapeFrame) -> ReceiverDraws:
+        m_count = self.s.network.nodes
+        # one generator per frame, drawn in a fixed order (cube noise, listening noise, echo
+        # phases); node m always takes slice m of each draw
+        rng = keyed_rng(self.seed, "receiver", frame)
+        noise = complex_gaussian(rng, (m_count, 2, self.P, self.G), self.s.noise_power_w)
+        listen_q, listen_scales = quantize_many(self._listen(tape, rng))
+        phi0 = rng.uniform(0, 2 * np.pi, m_count)
+        for a in (noise, listen_q, phi0):
+            a.setflags(write=False)
+        return ReceiverDraws(noise, listen_q, listen_scales, phi0)
 
     def _check_range(self, frame: int, ranges_m: np.ndarray) -> None:
         """Refuse an echo that would fold: the scenario's checks keep every path of a
@@ -273,9 +320,9 @@ class Emulator:
             )
 
     @staticmethod
-    def _blocks(frame, ch, gt, pointing, y: np.ndarray, listen: np.ndarray) -> list[IQBlock]:
+    def _blocks(frame, ch, gt, pointing, y: np.ndarray, draws: ReceiverDraws) -> list[IQBlock]:
         cube_q, cube_scales = quantize_many(y)
-        listen_q, listen_scales = quantize_many(listen)
+        listen_q, listen_scales = draws.listen_q, draws.listen_scales
         return [
             IQBlock(
                 frame=frame,

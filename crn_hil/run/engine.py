@@ -23,7 +23,7 @@ from dataclasses import dataclass
 from typing import Any, Protocol
 
 from crn_hil.messages import Feedback, IQBlock, NodeCommand, NodeEstimate, TrackState
-from crn_hil.rf.emulator import EmulatorOutput
+from crn_hil.rf.emulator import DrawCache, EmulatorOutput
 from crn_hil.rf.geometry import Geometry, make_geometry
 from crn_hil.rf.interference import InterferenceSource, SynthesizedInterference, TapeFrame
 from crn_hil.run.metrics import TrialResult, frame_metrics
@@ -41,8 +41,14 @@ __all__ = [
     "run_trial",
 ]
 
+Progress = Callable[[int], None] | None
+
 #: what the runs of one lockstep batch may hold in per-frame work arrays (auto batch size)
 BATCH_MEMORY_BYTES = 512 << 20
+#: blocks per node-processing call at most (a run's blocks are never split): on the paper
+#: profile 10 blocks a call cost the same per block as 5, and 35 about 1.5x as much (the
+#: work arrays leave the cache; benchmarks/bench_batch.py)
+DSP_BLOCKS = 10
 
 
 @dataclass
@@ -102,13 +108,13 @@ class _RecentFrames:
 class _Run:
     """A run's live actors between frames, and what it has produced so far."""
 
-    def __init__(self, inputs: RunInputs, source: InterferenceSource | None):
+    def __init__(self, inputs: RunInputs, draws: DrawCache):
         s = inputs.scenario
         setup = RunSetup.build(s, inputs.policy_id, inputs.seed, inputs.params, inputs.geometry)
         self.scenario = s
         self.frames = setup.frames
         self.observer = inputs.observer
-        self.emulator = setup.emulator(source)
+        self.emulator = setup.emulator(inputs.source, draws)
         self.nodes = setup.nodes()
         self.cc = setup.coordinator()
         self.release = self.cc.start(self.emulator.first_truth())
@@ -143,10 +149,11 @@ class _Run:
             self.result.finish()
 
 
-def _sources(runs: Sequence[RunInputs]) -> list[RunInputs]:
-    """The runs with every source filled in: a given source served through one frame cache
-    per source object; runs of one trial without a source (same scenario, seed and
-    geometry) on one synthesised source, with the geometry it was drawn on."""
+def _sources(runs: Sequence[RunInputs]) -> list[tuple[RunInputs, DrawCache]]:
+    """The runs with every source filled in, each with its receiver draws: a given source
+    served through one frame cache per source object; runs of one trial without a source
+    (same scenario, seed and geometry) on one synthesised source, with the geometry it was
+    drawn on. Runs on one source with one scenario and seed share their receiver draws."""
     given: dict[int, _RecentFrames] = {}
     made: list[tuple[Scenario, int, Geometry | None, Geometry, _RecentFrames]] = []
     out = []
@@ -162,7 +169,15 @@ def _sources(runs: Sequence[RunInputs]) -> list[RunInputs]:
             same = [(r.scenario, r.seed, r.geometry, geometry, cache)]
             made += same
         out.append(_with(r, same[0][4], same[0][3]))
-    return out
+    draws: list[tuple[InterferenceSource, int, Scenario, DrawCache]] = []
+    paired = []
+    for r in out:
+        hit = [d for d in draws if d[0] is r.source and d[1] == r.seed and d[2] == r.scenario]
+        if not hit:
+            hit = [(r.source, r.seed, r.scenario, DrawCache())]
+            draws += hit
+        paired.append((r, hit[0][3]))
+    return paired
 
 
 def _with(r: RunInputs, source: InterferenceSource, geometry: Geometry | None) -> RunInputs:
@@ -171,9 +186,9 @@ def _with(r: RunInputs, source: InterferenceSource, geometry: Geometry | None) -
     )
 
 
-def _lockstep(runs: Sequence[RunInputs], progress: Callable[[int], None] | None) -> list:
+def _lockstep(runs: Sequence[tuple[RunInputs, DrawCache]], progress: Progress) -> list:
     """Step ``runs`` together to the end of the longest; their results in order."""
-    live = [_Run(r, r.source) for r in runs]
+    live = [_Run(r, draws) for r, draws in runs]
     results = [run.result for run in live]
     # one processor per distinct scenario: the node processing depends only on it
     groups: list[tuple[Scenario, Any, list[_Run]]] = []
@@ -187,16 +202,31 @@ def _lockstep(runs: Sequence[RunInputs], progress: Callable[[int], None] | None)
     for k in range(max(run.frames for run in live)):
         for _, processor, members in groups:
             active = [run for run in members if k < run.frames]
-            blocks = [b for run in active for b in run.emulate(k)]
-            measured = processor.process_many(blocks) if blocks else []
-            at = 0
-            for run in active:
-                n = len(run.nodes)
-                run.conclude(k, measured[at : at + n])
-                at += n
-                if progress is not None:
-                    progress(1)
+            for part in _dsp_parts(active):
+                blocks = [b for run in part for b in run.emulate(k)]
+                measured = processor.process_many(blocks)
+                at = 0
+                for run in part:
+                    n = len(run.nodes)
+                    run.conclude(k, measured[at : at + n])
+                    at += n
+                    if progress is not None:
+                        progress(1)
     return results
+
+
+def _dsp_parts(runs: list[_Run]) -> list[list[_Run]]:
+    """``runs`` cut into consecutive groups of about ``DSP_BLOCKS`` blocks (at least one
+    run each): one ``process_many`` call per group."""
+    parts: list[list[_Run]] = []
+    blocks = DSP_BLOCKS
+    for run in runs:
+        if blocks + len(run.nodes) > DSP_BLOCKS:
+            parts.append([])
+            blocks = 0
+        parts[-1].append(run)
+        blocks += len(run.nodes)
+    return parts
 
 
 def auto_batch_size(runs: Sequence[RunInputs], memory_bytes: int = BATCH_MEMORY_BYTES) -> int:

@@ -18,7 +18,7 @@ import numpy as np
 
 from crn_hil.policies import make_halves, resolve_params
 from crn_hil.policies.base import CoordinatorHalf, NodeHalf, PolicySetup
-from crn_hil.rf.emulator import Emulator
+from crn_hil.rf.emulator import DrawCache, Emulator
 from crn_hil.rf.footprint import Footprint
 from crn_hil.rf.geometry import Geometry, make_geometry
 from crn_hil.rf.interference import InterferenceSource, SynthesizedInterference
@@ -101,12 +101,15 @@ class RunSetup:
     def frames(self) -> int:
         return self.scenario.run.frames
 
-    def emulator(self, source: InterferenceSource | None = None) -> EmulatorActor:
+    def emulator(
+        self, source: InterferenceSource | None = None, draws: DrawCache | None = None
+    ) -> EmulatorActor:
         """``source``: the interference (default synthesised from the seed; a replay passes
-        the recorded tape)."""
+        the recorded tape); ``draws``: the receiver draws shared with other runs of this
+        scenario, seed and source (default the emulator's own)."""
         if source is None:
             source = SynthesizedInterference(self.scenario, self.seed, self.geometry)
-        rf = Emulator(self.scenario, self.seed, self.geometry, source)
+        rf = Emulator(self.scenario, self.seed, self.geometry, source, draws)
         return EmulatorActor(rf, self.policy_id, self.needs_truth)
 
     def node(self, m: int) -> Node:
