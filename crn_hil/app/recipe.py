@@ -28,7 +28,7 @@ from typing import Any
 from tqdm import tqdm
 
 from crn_hil.app.interference import META_KEY, open_interference, trial_source
-from crn_hil.app.replay import replay_recording
+from crn_hil.app.replay import replay_runs
 from crn_hil.io.log.frame_writer import FrameLogger
 from crn_hil.io.log.reader import open_run_log
 from crn_hil.io.log.run_info import make_run_info
@@ -36,7 +36,7 @@ from crn_hil.io.log.writer import RunLogWriter
 from crn_hil.policies import resolve_params
 from crn_hil.rf.capture_spec import CaptureSpec
 from crn_hil.rf.geometry import make_geometry
-from crn_hil.run.engine import TrialResult, run_trial
+from crn_hil.run.engine import RunInputs, TrialResult, run_batch
 from crn_hil.run.summary import build_summary, write_summary
 from crn_hil.scenario import Scenario, scenario_from_dict
 from crn_hil.seeding import trial_seed
@@ -68,22 +68,30 @@ def _recording_ok(path: Path, scenario: Scenario, seed: int, spec: CaptureSpec |
 
 
 def _record(path: Path, scenario: Scenario, seed: int, trial: int, policy: str,
-            params: dict[str, Any], spec: CaptureSpec | None = None) -> TrialResult:  # fmt: skip
+            params: dict[str, Any], spec: CaptureSpec | None = None,
+            others: Runs = (), batch: int | None = None) -> list[TrialResult]:  # fmt: skip
     """Record one trial in-process (``RunLogWriter`` writes ``path.part`` and renames it
     when complete, so an interrupted study never leaves a partial recording to reuse).
-    ``spec``: a capture as the tape (its SHA-512 already checked by the recipe's run)."""
+    ``spec``: a capture as the tape (its SHA-512 already checked by the recipe's run).
+
+    ``others`` (policy, parameters) run beside the recording on the same interference, in
+    one batch, and give what their replays on the recording give (the recording holds
+    that interference bit for bit); returns the recorded run's result, then theirs."""
     info = make_run_info(scenario, seed, policy, params, trial=trial)
     source = None
     opened = open_interference(spec, scenario, hashes_checked=True)
     if opened is not None:
         source, info.extra[META_KEY] = trial_source(opened, scenario, seed)
+    geometry = make_geometry(scenario, seed)
     with RunLogWriter(path, force=True) as w:
         w.start(info)
-        logger = FrameLogger(w, scenario, make_geometry(scenario, seed), views_on=False)
-        result = run_trial(
-            scenario, policy, seed, trial=trial, params=params, source=source, observer=logger
-        )
-    return result
+        logger = FrameLogger(w, scenario, geometry, views_on=False)
+        runs = [RunInputs(scenario, policy, seed, trial, params, source, geometry, logger)]
+        for pid, p in others:
+            # as a replay resolves them: the recorded policy from its recorded parameters
+            p = resolve_params(pid, (params if pid == policy else {}) | dict(p or {}))
+            runs.append(RunInputs(scenario, pid, seed, trial, p, source, geometry))
+        return run_batch(runs, batch=batch)
 
 
 def _spec(job: dict[str, Any]) -> CaptureSpec | None:
@@ -94,25 +102,30 @@ def _spec(job: dict[str, Any]) -> CaptureSpec | None:
 
 
 def trial_job(job: dict[str, Any]) -> tuple[list[TrialResult], bool]:
-    """Record (or reuse) trial ``t``'s recording; replay every wanted (policy, params)."""
+    """Record (or reuse) trial ``t``'s recording and run every wanted (policy, params) on
+    its interference: beside the recording in one batch, or replayed on it together."""
     scenario = scenario_from_dict(job["scenario"])
     t, seed, path = job["trial"], job["seed"], Path(job["recording"])
     rec_policy, rec_params = job["record_policy"], job["record_params"]
+    batch = job.get("batch")
     done: dict[tuple[str, str], TrialResult] = {}
     recorded = False
     spec = _spec(job)
+    rec_key = (rec_policy, json.dumps(rec_params, sort_keys=True))
+    wanted = {(p, json.dumps(params, sort_keys=True)): (p, params) for p, params in job["runs"]}
     if path.exists():
         _recording_ok(path, scenario, seed, spec)
+        # every policy and variant of the trial on one reading of the recording
+        done.update(zip(wanted, replay_runs(path, list(wanted.values()), batch), strict=True))
     else:
-        r = _record(path, scenario, seed, t, rec_policy, rec_params, spec)
-        done[(rec_policy, json.dumps(rec_params, sort_keys=True))] = r
+        others = {key: run for key, run in wanted.items() if key != rec_key}
+        ran = _record(path, scenario, seed, t, rec_policy, rec_params, spec,
+                      list(others.values()), batch)  # fmt: skip
+        done.update(zip([rec_key, *others], ran, strict=True))
         recorded = True
     out = []
     for pid, params in job["runs"]:
-        key = (pid, json.dumps(params, sort_keys=True))
-        if key not in done:
-            (done[key],) = replay_recording(path, [pid], params={pid: params})
-        r = done[key]
+        r = done[(pid, json.dumps(params, sort_keys=True))]
         r.trial = t
         out.append(r)
     return out, recorded
@@ -121,10 +134,9 @@ def trial_job(job: dict[str, Any]) -> tuple[list[TrialResult], bool]:
 def sim_job(job: dict[str, Any]) -> list[TrialResult]:
     """Every (policy, params) of ``job`` in-process on synthesised interference."""
     scenario = scenario_from_dict(job["scenario"])
-    return [
-        run_trial(scenario, pid, job["seed"], trial=job["trial"], params=params)
-        for pid, params in job["runs"]
-    ]
+    seed, trial = job["seed"], job["trial"]
+    runs = [RunInputs(scenario, pid, seed, trial, params) for pid, params in job["runs"]]
+    return run_batch(runs, batch=job.get("batch"))
 
 
 def pool_map(fn, jobs: list[dict[str, Any]], workers: int, desc: str, quiet: bool) -> list:
@@ -225,8 +237,13 @@ class _Summaries:
         self.docs.append((str(path), json.loads(path.read_text())))
 
 
-def run_recipe(recipe: Recipe, out: Path, quiet: bool, workers: int | None) -> RecipeRun:
-    """Record/replay/simulate what the recipe asks; write the summaries; return them."""
+def run_recipe(
+    recipe: Recipe, out: Path, quiet: bool, workers: int | None, batch: int | None = None
+) -> RecipeRun:
+    """Record/replay/simulate what the recipe asks; write the summaries; return them.
+
+    ``batch``: the runs of a job (a trial's replays, a group of in-process runs) stepped
+    together, at most (default all, within the engine's memory bound; 1 = one by one)."""
     st = recipe.study
     workers = workers if workers is not None else recipe.workers
     workers = workers or os.cpu_count() or 1
@@ -234,7 +251,7 @@ def run_recipe(recipe: Recipe, out: Path, quiet: bool, workers: int | None) -> R
     rec_dir = recipe.recordings or (out / "recordings")
     open_interference(st.interference, st.scenario)  # checked once, before anything runs
     rec_dir.mkdir(parents=True, exist_ok=True)
-    jobs = _trial_jobs(recipe, params, rec_dir)
+    jobs = [j | {"batch": batch} for j in _trial_jobs(recipe, params, rec_dir)]
     timings: dict[str, float] = {}
     t0 = time.perf_counter()
     done = pool_map(trial_job, jobs, workers, "record+replay", quiet)
@@ -250,16 +267,16 @@ def run_recipe(recipe: Recipe, out: Path, quiet: bool, workers: int | None) -> R
         lrs = lr.scenario
         runs = [[(pid, resolve_params(pid, st.params.get(pid)))] for pid in lr.policies]
         t0 = time.perf_counter()
-        res = pool_map(sim_job, _sim_jobs(lrs, st.seed, lr.trials, runs), workers, "long run",
-                       quiet)  # fmt: skip
+        jobs = [j | {"batch": batch} for j in _sim_jobs(lrs, st.seed, lr.trials, runs)]
+        res = pool_map(sim_job, jobs, workers, "long run", quiet)
         timings["long_run_s"] = time.perf_counter() - t0
         summaries.emit("long-run-summary.json", "long_run", lrs, [r for rs in res for r in rs])
     if recipe.no_ordering is not None:
         no = recipe.no_ordering
         runs = [[(pid, resolve_params(pid, st.params.get(pid))) for pid in no.policies]]
         t0 = time.perf_counter()
-        res = pool_map(sim_job, _sim_jobs(no.scenario, st.seed, no.trials, runs), workers,
-                       "no ordering", quiet)  # fmt: skip
+        jobs = [j | {"batch": batch} for j in _sim_jobs(no.scenario, st.seed, no.trials, runs)]
+        res = pool_map(sim_job, jobs, workers, "no ordering", quiet)
         timings["no_ordering_s"] = time.perf_counter() - t0
         summaries.emit("no-ordering-summary.json", "no_ordering", no.scenario,
                        [r for rs in res for r in rs])  # fmt: skip

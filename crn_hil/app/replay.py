@@ -171,6 +171,32 @@ def run_plan(
     "zenoh"`` as distributed processes, one process group per policy."""
     if plan.bus == "zenoh":
         return _run_plan_zenoh(plan, progress)
+    runs = [(pid, plan.params[pid], plan.outputs.get(pid)) for pid in plan.policies]
+    return _replay_batch(plan, runs, progress, batch)
+
+
+def replay_runs(
+    path: str | Path, runs: Sequence[tuple[str, dict[str, Any] | None]], batch: int | None = None
+) -> list[TrialResult]:
+    """Replay every (policy id, parameters) of ``runs`` on the recording at ``path``, the
+    same policy several times with different parameters if asked (a study's variants),
+    all stepping together on one reading of the tape; the results in order. Parameters
+    are resolved as ``plan_replay`` resolves them (the recorded policy from its recorded
+    parameters)."""
+    from crn_hil.policies import resolve_params
+
+    plan = plan_replay(path, sorted({pid for pid, _ in runs}))
+    info = plan.log.info
+    jobs = []
+    for pid, params in runs:
+        base = dict(info.params) if pid == info.policy else {}
+        jobs.append((pid, resolve_params(pid, base | dict(params or {})), None))
+    return _replay_batch(plan, jobs, None, batch)
+
+
+def _replay_batch(plan: ReplayPlan, runs, progress, batch: int | None) -> list[TrialResult]:
+    """``runs``: (policy id, resolved parameters, output path or None) each; one
+    ``RecordedTape`` serves them all."""
     from crn_hil.io.log.frame_writer import FrameLogger
     from crn_hil.io.log.tape import RecordedTape, recorded_geometry
     from crn_hil.io.log.writer import RunLogWriter
@@ -181,19 +207,17 @@ def run_plan(
     tape = RecordedTape(plan.log, plan.scenario, plan.frames)
     try:
         with ExitStack() as files:
-            runs = []
-            for pid in plan.policies:
+            inputs = []
+            for pid, params, dst in runs:
                 logger = None
-                dst = plan.outputs.get(pid)
                 if dst is not None:
                     # existence was checked by plan_replay; a failed replay leaves no file
                     w = files.enter_context(RunLogWriter(dst, force=True, keep_partial=False))
                     w.start(_replay_info(plan, pid))
                     logger = FrameLogger(w, plan.scenario, geometry, views_on=plan.views)
-                params = plan.params[pid]
-                runs.append(RunInputs(plan.scenario, pid, plan.seed, info.trial, params, tape,
-                                      geometry, logger))  # fmt: skip
-            return run_batch(runs, progress, batch)
+                inputs.append(RunInputs(plan.scenario, pid, plan.seed, info.trial, params, tape,
+                                        geometry, logger))  # fmt: skip
+            return run_batch(inputs, progress, batch)
     finally:
         tape.close()
 
@@ -312,6 +336,7 @@ __all__ = [
     "output_paths",
     "plan_replay",
     "replay_recording",
+    "replay_runs",
     "replay_source",
     "run_plan",
 ]

@@ -76,7 +76,7 @@ class ReportRun:
 
 def _inputs(
     paths: Sequence[Path], out: Path, settle_frame: int | None, detection_blocks: int | None,
-    workers: int | None, quiet: bool, notes: list[str],
+    workers: int | None, quiet: bool, notes: list[str], batch: int | None = None,
 ) -> tuple[list[tuple[str, dict[str, Any]]], int, int]:  # fmt: skip
     """The summaries to report on, the settle frame and the detection blocks."""
     if not any(p.suffix == ".toml" for p in paths):
@@ -88,7 +88,8 @@ def _inputs(
     recipe = load_recipe(paths[0])
     settle = settle_frame if settle_frame is not None else recipe.settle_frame
     blocks = detection_blocks or recipe.detection_blocks
-    ran = run_recipe(recipe, out, quiet, workers)  # makes ``out`` once its inputs are checked
+    # makes ``out`` once its inputs are checked
+    ran = run_recipe(recipe, out, quiet, workers, batch)
     notes.append(
         f"recordings in {ran.recordings}: {ran.recorded} recorded now, "
         f"{ran.trials - ran.recorded} reused"
@@ -105,6 +106,7 @@ def make_report(
     detection_blocks: int | None = None,
     workers: int | None = None,
     quiet: bool = False,
+    batch: int | None = None,
     command: str | None = None,
 ) -> ReportRun:
     """Write the report of ``paths`` (one recipe, or summary JSON files) into ``out``.
@@ -114,7 +116,7 @@ def make_report(
     t_start = time.perf_counter()
     notes: list[str] = []
     docs, settle, blocks = _inputs(
-        paths, out, settle_frame, detection_blocks, workers, quiet, notes
+        paths, out, settle_frame, detection_blocks, workers, quiet, notes, batch
     )
     inputs = group_summaries(docs)
     main = inputs.main

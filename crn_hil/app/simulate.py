@@ -33,6 +33,7 @@ from crn_hil.study.tables import (
 if TYPE_CHECKING:
     from crn_hil.io.sigmf_files.interference import OpenedCaptures
     from crn_hil.rf.capture_spec import CaptureSpec
+    from crn_hil.rf.interference import InterferenceSource
 
 SETTLE_FRAME = 150  # the study table's "after convergence" error columns start here
 
@@ -131,22 +132,24 @@ def refuse_study_with(
 
 
 def run_simulation(
-    sim: Simulation, progress: Callable[[int], None] | None = None
+    sim: Simulation, progress: Callable[[int], None] | None = None, batch: int | None = None
 ) -> dict[str, Any]:
-    """Run every (trial, policy); write and return the summary document."""
+    """Run every (trial, policy); write and return the summary document. ``batch``: runs
+    stepped together (default all, within the engine's memory bound; 1 = one by one)."""
     records: list[tuple[int, int, dict[str, Any]]] = []
     source_for = None
     if sim.interference is not None:
-        from crn_hil.rf.capture import SharedTape
 
-        def source_for(trial: int, seed: int) -> SharedTape:
+        def source_for(trial: int, seed: int) -> InterferenceSource:
+            # one source per trial: the engine makes each of its frames once for all the
+            # trial's policies
             source, md = trial_source(sim.interference, sim.scenario, seed)
             records.append((trial, seed, md))
-            return SharedTape(source)
+            return source
 
     results = simulate_trials(
         sim.scenario, sim.policies, sim.trials, sim.seed, sim.params, progress=progress,
-        source_for=source_for,
+        source_for=source_for, batch=batch,
     )  # fmt: skip
     summary = build_summary(sim.scenario, sim.seed, results)
     if records:

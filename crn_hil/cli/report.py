@@ -11,6 +11,8 @@ from pathlib import Path
 
 import click
 
+from crn_hil.cli.options import batch_option
+
 
 @click.command()
 @click.argument("inputs", nargs=-1, required=True, type=click.Path(dir_okay=False))
@@ -40,8 +42,9 @@ import click
     default=None,
     help="Worker processes in recipe mode (0 = one per CPU; default: the recipe's).",
 )
+@batch_option
 @click.option("--quiet", is_flag=True, help="No progress bars.")
-def report(inputs, out_dir, settle_frame, detection_blocks, workers, quiet):
+def report(inputs, out_dir, settle_frame, detection_blocks, workers, batch, quiet):
     """Figures and tables from a study recipe (replays/*.toml) or from summary JSON files."""
     from crn_hil.app.report import make_report
 
@@ -53,6 +56,7 @@ def report(inputs, out_dir, settle_frame, detection_blocks, workers, quiet):
         detection_blocks=detection_blocks,
         workers=workers,
         quiet=quiet,
+        batch=batch,
         command=command,
     )
     for line in done.lines():

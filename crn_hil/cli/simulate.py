@@ -9,6 +9,7 @@ import click
 from click.core import ParameterSource
 
 from crn_hil.cli.options import (
+    batch_option,
     capture_spec,
     frames_option,
     interference_options,
@@ -56,12 +57,13 @@ from crn_hil.cli.options import (
     "an existing file without --force).",
 )
 @click.option("--force", is_flag=True, help="Overwrite --summary-json if it exists.")
+@batch_option
 @click.option("--quiet", is_flag=True, help="No progress bar.")
 @click.pass_context
 def simulate(
     ctx, scenario_spec, policies, trials, seed, frames, param_specs, interference_paths,
     interference_loop, interference_start, interference_full_scale, study_file, summary_json,
-    force, quiet,
+    force, batch, quiet,
 ):  # fmt: skip
     """Run trials of one or more policies in this process and print a comparison table."""
     from tqdm import tqdm
@@ -98,6 +100,6 @@ def simulate(
         )  # fmt: skip
     total = len(sim.policies) * sim.trials * sim.scenario.run.frames
     with tqdm(total=total, unit="frame", disable=quiet, desc="simulate", leave=False) as bar:
-        summary = run_simulation(sim, progress=bar.update)
+        summary = run_simulation(sim, progress=bar.update, batch=batch)
     for line in summary_lines(sim, summary):
         click.echo(line)

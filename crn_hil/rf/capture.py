@@ -330,22 +330,6 @@ class CapturedInterference:
         return TapeFrame(k, iq, scales, _power(iq, scales), self.node_gain)
 
 
-class SharedTape:
-    """A source's frames kept once made: one trial's tape served to several runs (the
-    policies of a trial in turn) without channelising it again. Holds every frame asked for
-    (128 KiB each in the default scenario)."""
-
-    def __init__(self, source: CapturedInterference):
-        self.source = source
-        self._frames: dict[int, TapeFrame] = {}
-
-    def frame(self, k: int) -> TapeFrame:
-        tape = self._frames.get(k)
-        if tape is None:
-            tape = self._frames[k] = self.source.frame(k)
-        return tape
-
-
 def _power(iq: np.ndarray, scales: np.ndarray) -> np.ndarray:
     """(N,) mean power of each channel's dequantised samples."""
     flat = iq.reshape(len(iq), -1).astype(np.float64)

@@ -1,0 +1,144 @@
+"""The batched engine against one run at a time, as whole commands, side by side.
+
+    python benchmarks/bench_batch.py [--recording RUN.mcap] [--rounds N] [--study RECIPE]
+
+Per round, in turn: the seven policies replayed by seven ``crn-hil replay RUN.mcap
+--policy ID`` commands, then ``crn-hil replay RUN.mcap --policy all`` (the batched engine)
+and the same with ``--batch 1`` (one policy after the other, the unbatched path). Each
+line gives the wall and CPU time (user + system of the command and the children it waited
+for, the tape reader included), its peak RSS and the aggregate real-time factor: 7 x the
+recording's frames x frame time / wall time. The batched command's ratio against the
+others is taken round by round. The three ways' summaries are compared run by run: they
+must be the same bytes.
+
+``--study RECIPE`` (e.g. replays/paper-study.toml) also runs ``crn-hil report RECIPE``
+from scratch (its recordings in a new temporary directory) batched and with ``--batch 1``,
+and compares the study summaries byte for byte.
+
+Without ``--recording`` the script first records the default scenario (700 frames)
+in-process into a temporary directory. Wall-clock numbers depend on the machine and on
+what else runs on it: the load average is printed before and after; on a shared machine
+the CPU times are the steadier figure.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import re
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from bench_startup import crn_hil
+
+POLICIES = ("oracle", "c-etc", "c-etp", "h-etp", "etp", "mc", "random")
+
+
+class Child:
+    """One command, reaped here with its own resource usage (and its children's)."""
+
+    @staticmethod
+    def run(argv: list[str]) -> tuple[float, float, float, str]:
+        t0 = time.perf_counter()
+        proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+        out = proc.stdout.read()
+        err = proc.stderr.read()
+        _, status, use = os.wait4(proc.pid, 0)
+        wall = time.perf_counter() - t0
+        proc.returncode = os.waitstatus_to_exitcode(status)
+        if proc.returncode:
+            sys.exit(f"{' '.join(argv)} failed ({proc.returncode}): {err.decode()[-500:]}")
+        return wall, use.ru_utime + use.ru_stime, use.ru_maxrss / 1024, out.decode()
+
+
+def runs_of(path: Path) -> list[str]:
+    """Each run of a summary as its own canonical bytes."""
+    return [json.dumps(r, sort_keys=True) for r in json.loads(path.read_text())["runs"]]
+
+
+def replay_round(cli: list[str], rec: Path, tmp: Path) -> dict[str, tuple[float, float, float]]:
+    """One round: the seven single replays (summed; peak = the largest), --policy all
+    batched, --policy all --batch 1; checks the summaries agree."""
+    base = [*cli, "replay", str(rec), "--quiet", "--force"]
+    singles, single_runs = [0.0, 0.0, 0.0], []
+    for pid in POLICIES:
+        out = tmp / f"one-{pid}.json"
+        wall, cpu, rss, _ = Child.run([*base, "--policy", pid, "--summary-json", str(out)])
+        singles = [singles[0] + wall, singles[1] + cpu, max(singles[2], rss)]
+        single_runs += runs_of(out)
+    got = {"7 single replays": tuple(singles)}
+    for label, extra in (
+        ("--policy all (batched)", []),
+        ("--policy all --batch 1", ["--batch", "1"]),
+    ):
+        out = tmp / f"all{len(extra)}.json"
+        got[label] = Child.run([*base, "--policy", "all", "--summary-json", str(out), *extra])[:3]
+        if runs_of(out) != single_runs:
+            sys.exit(f"{label}: its runs are not the single replays' bytes")
+    return got
+
+
+def study(cli: list[str], recipe: Path, tmp: Path) -> None:
+    """The recipe from scratch, batched and --batch 1, its summaries compared."""
+    text = recipe.read_text()
+    sums = {}
+    for label, extra in (("batched", []), ("--batch 1", ["--batch", "1"])):
+        work = tmp / f"study{len(extra)}"
+        work.mkdir()
+        copy = work / recipe.name
+        # the recordings into the new directory: from scratch, nothing reused
+        copy.write_text(re.sub(r"(?m)^recordings = .*$", 'recordings = "recordings"', text))
+        out = work / "report"
+        wall, cpu, rss, _ = Child.run([*cli, "report", str(copy), "--out", str(out), "--quiet",
+                                       *extra])  # fmt: skip
+        print(f"report {recipe.name} {label:10s} wall {wall:7.1f} s  cpu {cpu:7.1f} s  "
+              f"peak RSS {rss:7.1f} MiB", flush=True)  # fmt: skip
+        sums[label] = {p.name: p.read_bytes() for p in sorted((out / "summaries").glob("*.json"))}
+    same = sums["batched"] == sums["--batch 1"]
+    print(f"study summaries byte-identical: {same} ({len(sums['batched'])} files)")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--recording", type=Path, default=None)
+    ap.add_argument("--rounds", type=int, default=1)
+    ap.add_argument("--study", type=Path, default=None, metavar="RECIPE")
+    args = ap.parse_args()
+    cli = crn_hil()
+    print(f"load average before: {os.getloadavg()}")
+    with tempfile.TemporaryDirectory(prefix="bench-batch-") as tmp_s:
+        tmp = Path(tmp_s)
+        rec = args.recording
+        if rec is None:
+            rec = tmp / "paper.mcap"
+            Child.run([*cli, "record", "--inproc", "--quiet", "--out", str(rec)])
+        from crn_hil.io.log.reader import open_run_log
+
+        log = open_run_log(rec)
+        frames, frame_s = log.scenario.run.frames, log.scenario.frame_s
+        simulated = len(POLICIES) * frames * frame_s
+        rounds = [replay_round(cli, rec, tmp) for _ in range(args.rounds)]
+        print(f"{rec}: {frames} frames of {frame_s * 1e3:.4f} ms; 7 policies = {simulated:.1f} s")
+        print(f"{'':26s} {'wall s':>8s} {'cpu s':>8s} {'x real (wall)':>14s} "
+              f"{'x real (cpu)':>13s} {'peak MiB':>9s} {'batched faster (wall)':>22s}")  # fmt: skip
+        batched = "--policy all (batched)"
+        for label in rounds[0]:
+            wall = statistics.median(r[label][0] for r in rounds)
+            cpu = statistics.median(r[label][1] for r in rounds)
+            rss = max(r[label][2] for r in rounds)
+            ratio = statistics.median(r[label][0] / r[batched][0] for r in rounds)
+            print(f"{label:26s} {wall:8.2f} {cpu:8.2f} {simulated / wall:13.1f}x "
+                  f"{simulated / cpu:12.1f}x {rss:9.1f} {ratio:21.2f}x")  # fmt: skip
+        print("summaries: the batched runs, --batch 1 and the single replays are the same bytes")
+        if args.study is not None:
+            study(cli, args.study.resolve(), tmp)
+    print(f"load average after: {os.getloadavg()}")
+
+
+if __name__ == "__main__":
+    main()
