@@ -112,3 +112,51 @@ def test_auto_batch_size_keeps_within_the_memory_bound(quick):
 
 def test_empty_batch():
     assert run_batch([]) == []
+
+
+def test_replay_all_batched_writes_the_files_of_one_at_a_time(tmp_path):
+    """``replay --policy all --out`` (one file per policy, named REPLAY-<policy>.mcap):
+    batched and with ``--batch 1``, the same bytes in every file and the same summary."""
+    from click.testing import CliRunner
+
+    from crn_hil.cli.main import cli
+
+    rec = tmp_path / "rec.mcap"
+    run = CliRunner().invoke
+    res = run(cli, ["record", "--inproc", "--scenario", "quick", "--frames", "12", "--seed",
+                    "2", "--out", str(rec), "--quiet"])  # fmt: skip
+    assert res.exit_code == 0, res.output
+    outs = {}
+    for name, extra in (("batched", []), ("one", ["--batch", "1"])):
+        d = tmp_path / name
+        d.mkdir()
+        res = run(cli, ["replay", str(rec), "--policy", "all", "--out", str(d / "r.mcap"),
+                        "--summary-json", str(d / "s.json"), "--quiet", *extra])  # fmt: skip
+        assert res.exit_code == 0, res.output
+        outs[name] = {p.name: p.read_bytes() for p in d.iterdir()}
+    assert sorted(outs["batched"]) == sorted([f"r-{p}.mcap" for p in POLICIES] + ["s.json"])
+    assert outs["batched"] == outs["one"]
+
+
+def test_recipe_batched_equals_one_run_at_a_time(tmp_path):
+    """A report recipe's summaries: recorded with the runs beside the recording in one
+    batch, recorded one run at a time, and replayed from the recordings one at a time."""
+    from crn_hil.app.recipe import run_recipe
+    from crn_hil.study.report_recipe import load_recipe
+
+    text = (
+        'scenario = "quick"\npolicies = ["oracle", "h-etp", "mc"]\ntrials = 2\nseed = 1\n'
+        'frames = 8\nrecord_policy = "h-etp"\nworkers = 1\nrecordings = "{}"\n'
+        "[tradeoff]\nvalues = [1, 3]\ntrials = 1\n"
+        '[no_ordering]\npolicies = ["etp", "c-etp"]\ntrials = 1\n'
+    )
+    docs = []
+    for i, (recs, batch) in enumerate([("a", None), ("b", 1), ("a", 1)]):
+        recipe = tmp_path / f"study-{i}.toml"
+        recipe.write_text(text.format(recs))
+        ran = run_recipe(load_recipe(recipe), tmp_path / f"out-{i}", True, 1, batch)
+        assert ran.recorded == (0 if i == 2 else 2)
+        # every key but the study's (it names the recipe file)
+        docs.append([{k: v for k, v in doc.items() if k != "study"} for _, doc in ran.docs])
+    assert len(docs[0]) == 3
+    assert docs[0] == docs[1] == docs[2]
