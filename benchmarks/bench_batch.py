@@ -56,21 +56,23 @@ class Child:
         return wall, use.ru_utime + use.ru_stime, use.ru_maxrss / 1024, out.decode()
 
 
-def runs_of(path: Path) -> list[str]:
-    """Each run of a summary as its own canonical bytes."""
-    return [json.dumps(r, sort_keys=True) for r in json.loads(path.read_text())["runs"]]
+def runs_of(path: Path) -> dict[str, str]:
+    """Each run of a summary as its own canonical bytes, by policy."""
+    return {
+        r["policy"]: json.dumps(r, sort_keys=True) for r in json.loads(path.read_text())["runs"]
+    }
 
 
 def replay_round(cli: list[str], rec: Path, tmp: Path) -> dict[str, tuple[float, float, float]]:
     """One round: the seven single replays (summed; peak = the largest), --policy all
     batched, --policy all --batch 1; checks the summaries agree."""
     base = [*cli, "replay", str(rec), "--quiet", "--force"]
-    singles, single_runs = [0.0, 0.0, 0.0], []
+    singles, single_runs = [0.0, 0.0, 0.0], {}
     for pid in POLICIES:
         out = tmp / f"one-{pid}.json"
         wall, cpu, rss, _ = Child.run([*base, "--policy", pid, "--summary-json", str(out)])
         singles = [singles[0] + wall, singles[1] + cpu, max(singles[2], rss)]
-        single_runs += runs_of(out)
+        single_runs |= runs_of(out)
     got = {"7 single replays": tuple(singles)}
     for label, extra in (
         ("--policy all (batched)", []),
