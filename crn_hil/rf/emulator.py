@@ -14,8 +14,9 @@ band (fractional delays are spectral phase ramps).
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -68,22 +69,24 @@ class ReceiverDraws:
     phi0: np.ndarray
 
 
-class DrawCache:
-    """The receiver draws of recent frames, shared by the emulators of runs with one
-    scenario, seed and interference source (the policies of one trial): the draws depend
-    on nothing else, so they are made once per frame for all of them."""
+class FrameCache:
+    """Values made per frame, kept while they may be asked for again: frames from ``back``
+    before the newest one made on. Emulators of runs with one scenario, seed and
+    interference source (the policies of one trial) share one for their receiver draws,
+    which depend on nothing else, so the draws are made once per frame for all of them."""
 
-    def __init__(self):
-        self._kept: dict[int, ReceiverDraws] = {}
+    def __init__(self, back: int = 1):
+        self.back = back
+        self._kept: dict[int, Any] = {}
 
-    def get(self, frame: int, make) -> ReceiverDraws:
-        """Frame ``frame``'s draws, made by ``make()`` the first time they are asked for."""
-        draws = self._kept.get(frame)
-        if draws is None:
-            draws = make()
-            self._kept = {f: d for f, d in self._kept.items() if f >= frame - 1}
-            self._kept[frame] = draws
-        return draws
+    def get(self, frame: int, make: Callable[[], Any]) -> Any:
+        """Frame ``frame``'s value, made by ``make()`` the first time it is asked for."""
+        value = self._kept.get(frame)
+        if value is None:
+            value = make()
+            self._kept = {f: v for f, v in self._kept.items() if f >= frame - self.back}
+            self._kept[frame] = value
+        return value
 
 
 def true_sinr_matrix(
@@ -122,7 +125,7 @@ class Emulator:
         seed: int,
         geometry: Geometry,
         source: InterferenceSource,
-        draws: DrawCache | None = None,
+        draws: FrameCache | None = None,
     ):
         """``draws``: shared with other emulators of this scenario, seed and source (default
         this emulator's own)."""
@@ -140,27 +143,19 @@ class Emulator:
         self.lam = np.array([scenario.wavelength_m(n) for n in range(scenario.channels.count)])
         walk_m = scenario.target.speed_mps * self.P * r.pri_s
         self.per_pulse_envelope = walk_m > 0.1 * scenario.range_bin_m
-        self._tapes: dict[int, TapeFrame] = {}
-        self._sinr: dict[int, tuple[np.ndarray, np.ndarray]] = {}
-        self._draws = DrawCache() if draws is None else draws
+        self._tapes = FrameCache()
+        self._sinr = FrameCache()
+        self._draws = FrameCache() if draws is None else draws
 
     def tape(self, frame: int) -> TapeFrame:
         """The source's frame, kept for one more frame (the oracle looks one frame ahead)."""
-        tape = self._tapes.get(frame)
-        if tape is None:
-            tape = self.source.frame(frame)
-            self._tapes = {k: v for k, v in self._tapes.items() if k >= frame - 1}
-            self._tapes[frame] = tape
-        return tape
+        return self._tapes.get(frame, lambda: self.source.frame(frame))
 
     def _truth(self, frame: int) -> tuple[np.ndarray, np.ndarray]:
         """(true SINR (M, N), true ranges (M,)) of ``frame``, kept with its tape frame."""
-        hit = self._sinr.get(frame)
-        if hit is None:
-            hit = true_sinr_matrix(self.s, self.geo, self.tape(frame), frame)
-            self._sinr = {k: v for k, v in self._sinr.items() if k >= frame - 1}
-            self._sinr[frame] = hit
-        return hit
+        return self._sinr.get(
+            frame, lambda: true_sinr_matrix(self.s, self.geo, self.tape(frame), frame)
+        )
 
     def true_sinr(self, frame: int) -> np.ndarray:
         """(M, N) true SINR of ``frame`` without collisions (truth, for the oracle and metrics)."""

@@ -23,7 +23,7 @@ from dataclasses import dataclass
 from typing import Any, Protocol
 
 from crn_hil.messages import Feedback, IQBlock, NodeCommand, NodeEstimate, TrackState
-from crn_hil.rf.emulator import DrawCache, EmulatorOutput
+from crn_hil.rf.emulator import EmulatorOutput, FrameCache
 from crn_hil.rf.geometry import Geometry, make_geometry
 from crn_hil.rf.interference import InterferenceSource, SynthesizedInterference, TapeFrame
 from crn_hil.run.metrics import TrialResult, frame_metrics
@@ -94,21 +94,16 @@ class _RecentFrames:
 
     def __init__(self, source: InterferenceSource):
         self.source = source
-        self._kept: dict[int, TapeFrame] = {}
+        self._kept = FrameCache(back=2)
 
     def frame(self, k: int) -> TapeFrame:
-        tape = self._kept.get(k)
-        if tape is None:
-            tape = self.source.frame(k)
-            self._kept = {f: t for f, t in self._kept.items() if f >= k - 2}
-            self._kept[k] = tape
-        return tape
+        return self._kept.get(k, lambda: self.source.frame(k))
 
 
 class _Run:
     """A run's live actors between frames, and what it has produced so far."""
 
-    def __init__(self, inputs: RunInputs, draws: DrawCache):
+    def __init__(self, inputs: RunInputs, draws: FrameCache):
         s = inputs.scenario
         setup = RunSetup.build(s, inputs.policy_id, inputs.seed, inputs.params, inputs.geometry)
         self.scenario = s
@@ -149,7 +144,7 @@ class _Run:
             self.result.finish()
 
 
-def _sources(runs: Sequence[RunInputs]) -> list[tuple[RunInputs, DrawCache]]:
+def _sources(runs: Sequence[RunInputs]) -> list[tuple[RunInputs, FrameCache]]:
     """The runs with every source filled in, each with its receiver draws: a given source
     served through one frame cache per source object; runs of one trial without a source
     (same scenario, seed and geometry) on one synthesised source, with the geometry it was
@@ -169,12 +164,12 @@ def _sources(runs: Sequence[RunInputs]) -> list[tuple[RunInputs, DrawCache]]:
             same = [(r.scenario, r.seed, r.geometry, geometry, cache)]
             made += same
         out.append(_with(r, same[0][4], same[0][3]))
-    draws: list[tuple[InterferenceSource, int, Scenario, DrawCache]] = []
+    draws: list[tuple[InterferenceSource, int, Scenario, FrameCache]] = []
     paired = []
     for r in out:
         hit = [d for d in draws if d[0] is r.source and d[1] == r.seed and d[2] == r.scenario]
         if not hit:
-            hit = [(r.source, r.seed, r.scenario, DrawCache())]
+            hit = [(r.source, r.seed, r.scenario, FrameCache())]
             draws += hit
         paired.append((r, hit[0][3]))
     return paired
@@ -186,7 +181,7 @@ def _with(r: RunInputs, source: InterferenceSource, geometry: Geometry | None) -
     )
 
 
-def _lockstep(runs: Sequence[tuple[RunInputs, DrawCache]], progress: Progress) -> list:
+def _lockstep(runs: Sequence[tuple[RunInputs, FrameCache]], progress: Progress) -> list:
     """Step ``runs`` together to the end of the longest; their results in order."""
     live = [_Run(r, draws) for r, draws in runs]
     results = [run.result for run in live]

@@ -18,7 +18,7 @@ import numpy as np
 
 from crn_hil.policies import make_halves, resolve_params
 from crn_hil.policies.base import CoordinatorHalf, NodeHalf, PolicySetup
-from crn_hil.rf.emulator import DrawCache, Emulator
+from crn_hil.rf.emulator import Emulator, FrameCache
 from crn_hil.rf.footprint import Footprint
 from crn_hil.rf.geometry import Geometry, make_geometry
 from crn_hil.rf.interference import InterferenceSource, SynthesizedInterference
@@ -102,7 +102,7 @@ class RunSetup:
         return self.scenario.run.frames
 
     def emulator(
-        self, source: InterferenceSource | None = None, draws: DrawCache | None = None
+        self, source: InterferenceSource | None = None, draws: FrameCache | None = None
     ) -> EmulatorActor:
         """``source``: the interference (default synthesised from the seed; a replay passes
         the recorded tape); ``draws``: the receiver draws shared with other runs of this
