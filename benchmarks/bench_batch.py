@@ -1,6 +1,7 @@
 """The batched engine against one run at a time, as whole commands, side by side.
 
-    python benchmarks/bench_batch.py [--recording RUN.mcap] [--rounds N] [--study RECIPE]
+    python benchmarks/bench_batch.py [--recording RUN.mcap] [--rounds N]
+    python benchmarks/bench_batch.py --no-replays --study replays/paper-study.toml
 
 Per round, in turn: the seven policies replayed by seven ``crn-hil replay RUN.mcap
 --policy ID`` commands, then ``crn-hil replay RUN.mcap --policy all`` (the batched engine)
@@ -13,7 +14,8 @@ must be the same bytes.
 
 ``--study RECIPE`` (e.g. replays/paper-study.toml) also runs ``crn-hil report RECIPE``
 from scratch (its recordings in a new temporary directory) batched and with ``--batch 1``,
-and compares the study summaries byte for byte.
+and compares the study summaries byte for byte (``--study-batched-only``: the batched one
+alone). Each needs about 5 GiB of disk for its recordings.
 
 Without ``--recording`` the script first records the default scenario (700 frames)
 in-process into a temporary directory. Wall-clock numbers depend on the machine and on
@@ -43,9 +45,9 @@ class Child:
     """One command, reaped here with its own resource usage (and its children's)."""
 
     @staticmethod
-    def run(argv: list[str]) -> tuple[float, float, float, str]:
+    def run(argv: list[str], cwd: Path | None = None) -> tuple[float, float, float, str]:
         t0 = time.perf_counter()
-        proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+        proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, cwd=cwd)
         out = proc.stdout.read()
         err = proc.stderr.read()
         _, status, use = os.wait4(proc.pid, 0)
@@ -85,24 +87,51 @@ def replay_round(cli: list[str], rec: Path, tmp: Path) -> dict[str, tuple[float,
     return got
 
 
-def study(cli: list[str], recipe: Path, tmp: Path) -> None:
-    """The recipe from scratch, batched and --batch 1, its summaries compared."""
+def study(cli: list[str], recipe: Path, tmp: Path, unbatched: bool) -> None:
+    """The recipe from scratch, batched and (``unbatched``) with --batch 1, its summaries
+    compared."""
     text = recipe.read_text()
     sums = {}
-    for label, extra in (("batched", []), ("--batch 1", ["--batch", "1"])):
+    ways = [("batched", []), ("--batch 1", ["--batch", "1"])][: 2 if unbatched else 1]
+    for label, extra in ways:
         work = tmp / f"study{len(extra)}"
         work.mkdir()
         copy = work / recipe.name
         # the recordings into the new directory: from scratch, nothing reused
         copy.write_text(re.sub(r"(?m)^recordings = .*$", 'recordings = "recordings"', text))
         out = work / "report"
-        wall, cpu, rss, _ = Child.run([*cli, "report", str(copy), "--out", str(out), "--quiet",
-                                       *extra])  # fmt: skip
+        # run from its directory, so both summaries name the recipe by the same path
+        argv = [*cli, "report", copy.name, "--out", "report", "--quiet", *extra]
+        wall, cpu, rss, _ = Child.run(argv, cwd=work)
         print(f"report {recipe.name} {label:10s} wall {wall:7.1f} s  cpu {cpu:7.1f} s  "
               f"peak RSS {rss:7.1f} MiB", flush=True)  # fmt: skip
         sums[label] = {p.name: p.read_bytes() for p in sorted((out / "summaries").glob("*.json"))}
-    same = sums["batched"] == sums["--batch 1"]
-    print(f"study summaries byte-identical: {same} ({len(sums['batched'])} files)")
+    if unbatched:
+        same = sums["batched"] == sums["--batch 1"]
+        print(f"study summaries byte-identical: {same} ({len(sums['batched'])} files)")
+
+
+def replays(cli: list[str], rec: Path, tmp: Path, n_rounds: int) -> None:
+    """The replay rounds and their table."""
+    from crn_hil.io.log.reader import open_run_log
+
+    log = open_run_log(rec)
+    frames, frame_s = log.scenario.run.frames, log.scenario.frame_s
+    simulated = len(POLICIES) * frames * frame_s
+    rounds = [replay_round(cli, rec, tmp) for _ in range(n_rounds)]
+    print(f"{rec}: {frames} frames of {frame_s * 1e3:.4f} ms; 7 policies = {simulated:.1f} s")
+    head = ("wall s", "cpu s", "x real (wall)", "x real (cpu)", "peak MiB", "wall / batched")
+    print(f"{'':26s} {head[0]:>8s} {head[1]:>8s} {head[2]:>14s} {head[3]:>13s} "
+          f"{head[4]:>9s} {head[5]:>15s}")  # fmt: skip
+    batched = "--policy all (batched)"
+    for label in rounds[0]:
+        wall = statistics.median(r[label][0] for r in rounds)
+        cpu = statistics.median(r[label][1] for r in rounds)
+        rss = max(r[label][2] for r in rounds)
+        ratio = statistics.median(r[label][0] / r[batched][0] for r in rounds)
+        print(f"{label:26s} {wall:8.2f} {cpu:8.2f} {simulated / wall:13.1f}x "
+              f"{simulated / cpu:12.1f}x {rss:9.1f} {ratio:14.2f}x")  # fmt: skip
+    print("summaries: the batched runs, --batch 1 and the single replays are the same bytes")
 
 
 def main() -> None:
@@ -110,35 +139,21 @@ def main() -> None:
     ap.add_argument("--recording", type=Path, default=None)
     ap.add_argument("--rounds", type=int, default=1)
     ap.add_argument("--study", type=Path, default=None, metavar="RECIPE")
+    ap.add_argument("--study-batched-only", action="store_true", help="skip its --batch 1 run")
+    ap.add_argument("--no-replays", action="store_true", help="skip the replay comparison")
     args = ap.parse_args()
     cli = crn_hil()
     print(f"load average before: {os.getloadavg()}")
     with tempfile.TemporaryDirectory(prefix="bench-batch-") as tmp_s:
         tmp = Path(tmp_s)
-        rec = args.recording
-        if rec is None:
-            rec = tmp / "paper.mcap"
-            Child.run([*cli, "record", "--inproc", "--quiet", "--out", str(rec)])
-        from crn_hil.io.log.reader import open_run_log
-
-        log = open_run_log(rec)
-        frames, frame_s = log.scenario.run.frames, log.scenario.frame_s
-        simulated = len(POLICIES) * frames * frame_s
-        rounds = [replay_round(cli, rec, tmp) for _ in range(args.rounds)]
-        print(f"{rec}: {frames} frames of {frame_s * 1e3:.4f} ms; 7 policies = {simulated:.1f} s")
-        print(f"{'':26s} {'wall s':>8s} {'cpu s':>8s} {'x real (wall)':>14s} "
-              f"{'x real (cpu)':>13s} {'peak MiB':>9s} {'batched faster (wall)':>22s}")  # fmt: skip
-        batched = "--policy all (batched)"
-        for label in rounds[0]:
-            wall = statistics.median(r[label][0] for r in rounds)
-            cpu = statistics.median(r[label][1] for r in rounds)
-            rss = max(r[label][2] for r in rounds)
-            ratio = statistics.median(r[label][0] / r[batched][0] for r in rounds)
-            print(f"{label:26s} {wall:8.2f} {cpu:8.2f} {simulated / wall:13.1f}x "
-                  f"{simulated / cpu:12.1f}x {rss:9.1f} {ratio:21.2f}x")  # fmt: skip
-        print("summaries: the batched runs, --batch 1 and the single replays are the same bytes")
+        if not args.no_replays:
+            rec = args.recording
+            if rec is None:
+                rec = tmp / "paper.mcap"
+                Child.run([*cli, "record", "--inproc", "--quiet", "--out", str(rec)])
+            replays(cli, rec, tmp, args.rounds)
         if args.study is not None:
-            study(cli, args.study.resolve(), tmp)
+            study(cli, args.study.resolve(), tmp, not args.study_batched_only)
     print(f"load average after: {os.getloadavg()}")
 
 
