@@ -1,12 +1,14 @@
-"""Where one in-process trial's time goes: wall time per frame of each stage of the engine.
+"""Where in-process trials' time goes: wall time per frame of each stage of the engine.
 
     python benchmarks/core_breakdown.py [--policy h-etp] [--seed 1] [--scenario paper]
+    python benchmarks/core_breakdown.py --policy all     # the 7 policies in one batch
 
 Wraps (for this process only) the emulator's step, the interference source, the batched
-node DSP (with the nodes' own-track updates, also shown on their own), the nodes'
-commands (channel choice and their own track's aim), the CC's step (EKF + policy) and the
-metrics with timers, runs one trial and prints seconds and ms per frame per stage; "other"
-is the rest of the engine loop. The timers add a few microseconds per call.
+node DSP, the nodes' own-track updates, the nodes' commands (channel choice and their own
+track's aim), the CC's step (EKF + policy) and the metrics with timers, runs one trial of
+the policy (or of every policy, stepping together in the batched engine on one seed) and
+prints seconds and ms per frame of one run per stage; "other" is the rest of the engine
+loop. The timers add a few microseconds per call.
 """
 
 from __future__ import annotations
@@ -16,6 +18,8 @@ import time
 from collections import defaultdict
 
 import crn_hil.run.engine as engine
+from crn_hil.dsp.node_processing import NodeProcessor
+from crn_hil.policies import policy_ids
 from crn_hil.rf.emulator import Emulator
 from crn_hil.rf.interference import SynthesizedInterference
 from crn_hil.run.coordinator import Coordinator
@@ -48,20 +52,23 @@ def main() -> None:
     scenario = load_scenario(args.scenario)
     _timed(SynthesizedInterference, "frame", "interference tape (synthesis)")
     _timed(Emulator, "step", "emulator step (incl. the tape when not yet drawn)")
-    _timed(engine, "process_all", "node DSP, 5 nodes batched, + own-track updates")
-    _timed(LocalTrack, "observe", "  of which the own-track updates")
+    _timed(NodeProcessor, "process_many", "node DSP (batched calls)")
+    _timed(LocalTrack, "observe", "own-track updates")
     _timed(Node, "command", "node command (channel choice, own track's aim)")
     _timed(Coordinator, "step", "CC step (EKF + policy)")
     _timed(engine, "frame_metrics", "metrics")
+    pids = policy_ids() if args.policy == "all" else [args.policy]
+    runs = [engine.RunInputs(scenario, pid, args.seed) for pid in pids]
     t0 = time.perf_counter()
-    engine.run_trial(scenario, args.policy, seed=args.seed)
+    engine.run_batch(runs)
     total = time.perf_counter() - t0
-    frames = scenario.run.frames
-    print(f"scenario {scenario.name}, policy {args.policy}, seed {args.seed}, {frames} frames")
+    frames = scenario.run.frames * len(runs)  # run-frames
+    print(f"scenario {scenario.name}, policy {args.policy} ({len(runs)} runs in one batch), "
+          f"seed {args.seed}, {scenario.run.frames} frames; ms per frame of one run")  # fmt: skip
     print(f"{'total':52s} {total:7.3f} s {1e3 * total / frames:7.3f} ms/frame")
     for label, s in SPENT.items():
         print(f"{label:52s} {s:7.3f} s {1e3 * s / frames:7.3f} ms/frame")
-    nested = ("interference", "  of which")
+    nested = ("interference",)
     other = total - sum(v for k, v in SPENT.items() if not k.startswith(nested))
     label = "other (engine loop; the oracle's look-ahead tape)"
     print(f"{label:52s} {other:7.3f} s {1e3 * other / frames:7.3f} ms/frame")
