@@ -10,7 +10,7 @@ from crn_hil.io.log import codec
 from crn_hil.policies import policy_ids
 from crn_hil.rf.geometry import make_geometry
 from crn_hil.rf.interference import SynthesizedInterference
-from crn_hil.run.engine import RunInputs, auto_batch_size, run_batch, run_trial
+from crn_hil.run.engine import RunInputs, batches, run_batch, run_trial
 
 POLICIES = policy_ids()
 
@@ -102,12 +102,21 @@ def test_batch_of_k_equals_batches_of_one(quick, picks):
     assert _batched(runs) == _batched(runs, batch=1)
 
 
-def test_auto_batch_size_keeps_within_the_memory_bound(quick):
-    runs = [RunInputs(quick, "random", s) for s in range(50)]
-    assert auto_batch_size(runs) == 50
-    one = auto_batch_size(runs[:1], memory_bytes=1)
-    assert one == 1
-    assert 1 < auto_batch_size(runs, memory_bytes=20 << 20) < 50
+def test_batches_keep_within_the_memory_bound(quick):
+    import dataclasses
+
+    from crn_hil.rf.emulator import FrameCache
+
+    shared = FrameCache()
+    runs = [(RunInputs(quick, "random", 1), shared) for _ in range(50)]
+    assert [len(b) for b in batches(runs)] == [50]
+    assert [len(b) for b in batches(runs, batch=20)] == [20, 20, 10]
+    assert [len(b) for b in batches(runs, memory_bytes=1)] == [1] * 50
+    # the paper's full cube (512 pulses, 2048 samples): one run at a time in 512 MiB
+    big = dataclasses.replace(quick, radar=dataclasses.replace(
+        quick.radar, frame_pulses=512, dwell_pulses=512, gate_samples=2048))  # fmt: skip
+    own = [(RunInputs(big, "random", s), FrameCache()) for s in range(3)]
+    assert [len(b) for b in batches(own)] == [1, 1, 1]
 
 
 def test_empty_batch():

@@ -37,8 +37,8 @@ batch_option = click.option(
     default=None,
     metavar="N",
     help="Runs stepped together in one batched engine (each run's result is the same "
-    "bytes as alone). Default: every run, within a 512 MiB bound on the per-frame arrays; "
-    "1 = one run after the other.",
+    "bytes as alone). Default: as many as fit in 512 MiB (every run, on the paper "
+    "profile); 1 = one run after the other.",
 )
 param_option = click.option(
     "--param",

@@ -36,14 +36,14 @@ __all__ = [
     "Observer",
     "RunInputs",
     "TrialResult",
-    "auto_batch_size",
+    "batches",
     "run_batch",
     "run_trial",
 ]
 
 Progress = Callable[[int], None] | None
 
-#: what the runs of one lockstep batch may hold in per-frame work arrays (auto batch size)
+#: what the runs of one lockstep batch may hold at once (the default batch size)
 BATCH_MEMORY_BYTES = 512 << 20
 #: blocks per node-processing call at most (a run's blocks are never split): on the paper
 #: profile 10 blocks a call cost the same per block as 5, and 35 about 1.5x as much (the
@@ -224,19 +224,50 @@ def _dsp_parts(runs: list[_Run]) -> list[list[_Run]]:
     return parts
 
 
-def auto_batch_size(runs: Sequence[RunInputs], memory_bytes: int = BATCH_MEMORY_BYTES) -> int:
-    """How many of ``runs`` to step together: all of them, unless their per-frame work
-    arrays (the node processing's buffers and spectra, the emulator's cubes; about ten
-    complex64 copies of each node's padded block) would exceed ``memory_bytes``."""
-    if not runs:
-        return 1
-    per_run = 0
-    for r in runs:
-        s = r.scenario
-        fast = 1 << max(s.radar.gate_samples + s.pulse_samples - 1, 1).bit_length()
-        block = 2 * s.radar.dwell_pulses * fast * 8
-        per_run = max(per_run, 10 * s.network.nodes * block)
-    return max(1, min(len(runs), memory_bytes // per_run))
+def _run_bytes(s: Scenario) -> int:
+    """What a run holds while it steps (its actors, about 1 MiB on the paper profile, and
+    a frame's cubes as they pass through the emulator and the node processing)."""
+    cube = s.network.nodes * 2 * s.radar.dwell_pulses * s.radar.gate_samples * 8
+    return (1 << 20) + 4 * cube
+
+
+def _shared_bytes(s: Scenario) -> int:
+    """What the runs of one trial share: two frames of receiver draws, three tape frames."""
+    r = s.radar
+    cube = s.network.nodes * 2 * r.dwell_pulses * r.gate_samples * 8
+    tape = s.channels.count * 2 * r.dwell_pulses * r.gate_samples * 4
+    return 2 * cube + 3 * tape
+
+
+def batches(
+    runs: Sequence[tuple[RunInputs, FrameCache]],
+    batch: int | None = None,
+    memory_bytes: int = BATCH_MEMORY_BYTES,
+) -> list[list[tuple[RunInputs, FrameCache]]]:
+    """``runs`` (with their receiver draws) cut into consecutive batches that step
+    together: ``batch`` runs each, or by default as many as fit in ``memory_bytes`` by
+    what each run and each trial's shared frames hold (every run of the paper profile
+    fits; at least one run a batch)."""
+    out: list[list[tuple[RunInputs, FrameCache]]] = []
+    used, seen = 0, set()
+    for run, draws in runs:
+        cost = _run_bytes(run.scenario)
+        if id(draws) not in seen:
+            cost += _shared_bytes(run.scenario)
+        if not out:
+            full = True
+        elif batch is not None:
+            full = len(out[-1]) >= batch
+        else:
+            full = used + cost > memory_bytes
+        if full:
+            out.append([])
+            used, seen = _run_bytes(run.scenario) + _shared_bytes(run.scenario), set()
+        else:
+            used += cost
+        out[-1].append((run, draws))
+        seen.add(id(draws))
+    return out
 
 
 def run_batch(
@@ -245,16 +276,12 @@ def run_batch(
     batch: int | None = None,
 ) -> list[TrialResult]:
     """The results of ``runs`` (independent of each other), in their order; each is
-    bit-identical to running it alone. ``batch``: how many runs step together (default
-    ``auto_batch_size``; 1 runs them one after the other). ``progress`` gets 1 per frame
-    of each run."""
-    if not runs:
-        return []
-    size = auto_batch_size(runs) if batch is None else max(1, int(batch))
-    filled = _sources(runs)
+    bit-identical to running it alone. ``batch``: at most this many runs step together
+    (default: as many as fit in ``BATCH_MEMORY_BYTES``; 1 runs them one after the other).
+    ``progress`` gets 1 per frame of each run."""
     out: list[TrialResult] = []
-    for i in range(0, len(filled), size):
-        out += _lockstep(filled[i : i + size], progress)
+    for part in batches(_sources(runs), None if batch is None else max(1, int(batch))):
+        out += _lockstep(part, progress)
     return out
 
 
