@@ -17,6 +17,7 @@ from pathlib import Path
 
 import pytest
 from foxglove_ws import advertised_topics
+from log_events import recorded_events
 from proc_scan import descendants, tcp_sockets, unix_sockets
 
 from crn_hil.errors import TransportError
@@ -30,6 +31,7 @@ from crn_hil.io.bus.transport import InprocHub, free_port, key_matches, session_
 from crn_hil.io.files import part_path
 from crn_hil.io.log import topics
 from crn_hil.io.log.diff import first_difference
+from crn_hil.io.log.events import DROP_REASONS, ERROR
 from crn_hil.io.log.frame_writer import FrameLogger
 from crn_hil.io.log.reader import bus_report, open_run_log
 from crn_hil.io.log.recover import recover
@@ -234,9 +236,11 @@ def test_distributed_record_is_the_inprocess_record(tmp_path, policy):
     b = tmp_path / "zenoh.mcap"
     res = record_distributed(_info(policy, frames, params), b)
     assert res.frames == frames and res.endpoint.startswith("unixsock-stream//")
-    assert first_difference(a, b) is None
+    assert first_difference(a, b) is None  # the events and views included
     log = open_run_log(b)
     assert log.info.mode == "distributed" and log.scan().complete
+    layout = open_run_log(a).metadata_record("foxglove.layout")
+    assert layout is not None and log.metadata_record("foxglove.layout") == layout
     if policy in ("c-etp", "h-etp"):  # per-frame feedback after the commit went over the bus
         late = [
             m
@@ -360,6 +364,11 @@ def test_node_lost_mid_run_the_run_continues_without_it(tmp_path, sig):
     assert list(missing) == ["1"]
     lost = missing["1"]
     assert lost == list(range(lost[0], frames)) and lost[0] >= 10
+    why = "gone" if sig == signal.SIGKILL else "silent"
+    assert bus_report(out)["dropped"] == {"1": {"frame": lost[0], "reason": why}}
+    errors = [(e.name, e.message) for e in recorded_events(out) if e.level == ERROR]
+    said = f"dropped for the rest of the run ({DROP_REASONS[why]})"
+    assert errors == [("node/1", f"frame {lost[0]}: {said}, the CC went on without its estimate")]
     st = log.topic_stats
     assert st[topics.estimate(1)].messages == lost[0]
     assert st[topics.estimate(0)].messages == st[topics.estimate(2)].messages == frames

@@ -11,11 +11,13 @@ synthesised interference. The summaries go to
 
 The jobs are top-level functions of plain data so that worker processes (spawned, not
 forked) can run them; results are gathered in job order, so the summaries do not depend
-on which worker finished first.
+on which worker finished first. The same jobs go to a Dask cluster with ``--scheduler``
+(``crn_hil.app.cluster.RecipeCluster``), one task per trial or group of in-process runs.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import time
@@ -23,7 +25,7 @@ from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from multiprocessing import get_context
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from tqdm import tqdm
 
@@ -41,6 +43,9 @@ from crn_hil.run.summary import build_summary, write_summary
 from crn_hil.scenario import Scenario, scenario_from_dict
 from crn_hil.seeding import trial_seed
 from crn_hil.study.report_recipe import Recipe, RecipeError
+
+if TYPE_CHECKING:
+    from crn_hil.app.cluster_tasks import ClusterSpec
 
 Runs = list[tuple[str, dict[str, Any]]]  # (policy id, resolved parameters)
 
@@ -137,6 +142,28 @@ def sim_job(job: dict[str, Any]) -> list[TrialResult]:
     seed, trial = job["seed"], job["trial"]
     runs = [RunInputs(scenario, pid, seed, trial, params) for pid, params in job["runs"]]
     return run_batch(runs, batch=job.get("batch"))
+
+
+class _Here:
+    """The recipe's jobs on this machine: ``workers`` spawned processes (or this one)."""
+
+    def __init__(self, workers: int, quiet: bool):
+        self.workers, self.quiet = workers, quiet
+
+    def trials(self, jobs: list[dict[str, Any]], desc: str) -> list[tuple[list, bool]]:
+        return pool_map(trial_job, jobs, self.workers, desc, self.quiet)
+
+    def sims(self, jobs: list[dict[str, Any]], desc: str) -> list[list]:
+        return pool_map(sim_job, jobs, self.workers, desc, self.quiet)
+
+
+def _runner(cluster: ClusterSpec | None, workers: int, quiet: bool, rec_dir: Path, opened):
+    """Where the jobs run: here, or on the Dask cluster ``cluster`` (a context manager)."""
+    if cluster is None:
+        return contextlib.nullcontext(_Here(workers, quiet))
+    from crn_hil.app.cluster import recipe_cluster
+
+    return recipe_cluster(cluster, rec_dir, opened, quiet)
 
 
 def pool_map(fn, jobs: list[dict[str, Any]], workers: int, desc: str, quiet: bool) -> list:
@@ -238,23 +265,36 @@ class _Summaries:
 
 
 def run_recipe(
-    recipe: Recipe, out: Path, quiet: bool, workers: int | None, batch: int | None = None
+    recipe: Recipe,
+    out: Path,
+    quiet: bool,
+    workers: int | None,
+    cluster: ClusterSpec | None = None,
+    batch: int | None = None,
 ) -> RecipeRun:
     """Record/replay/simulate what the recipe asks; write the summaries; return them.
+    ``cluster``: run the jobs on that Dask scheduler (the same summaries, byte for byte).
+    ``batch``: the runs of a job (a trial's runs, a group of in-process runs) stepped
+    together, at most (default as many as fit the engine's memory bound; 1 = one by one)."""
+    with contextlib.ExitStack() as stack:  # holds the cluster's connection, if any
+        return _run_recipe(recipe, out, quiet, workers, cluster, stack, batch)
 
-    ``batch``: the runs of a job (a trial's replays, a group of in-process runs) stepped
-    together, at most (default all, within the engine's memory bound; 1 = one by one)."""
+
+def _run_recipe(recipe: Recipe, out: Path, quiet: bool, workers: int | None,
+                cluster: ClusterSpec | None, stack: contextlib.ExitStack,
+                batch: int | None) -> RecipeRun:  # fmt: skip
     st = recipe.study
     workers = workers if workers is not None else recipe.workers
     workers = workers or os.cpu_count() or 1
     params = {p: resolve_params(p, st.params.get(p)) for p in st.policies}
     rec_dir = recipe.recordings or (out / "recordings")
-    open_interference(st.interference, st.scenario)  # checked once, before anything runs
+    opened = open_interference(st.interference, st.scenario)  # checked once, before anything
+    runner = stack.enter_context(_runner(cluster, workers, quiet, rec_dir, opened))
     rec_dir.mkdir(parents=True, exist_ok=True)
     jobs = [j | {"batch": batch} for j in _trial_jobs(recipe, params, rec_dir)]
     timings: dict[str, float] = {}
     t0 = time.perf_counter()
-    done = pool_map(trial_job, jobs, workers, "record+replay", quiet)
+    done = runner.trials(jobs, "record+replay")
     timings["record_replay_s"] = time.perf_counter() - t0
     main = [r for rs, _ in done for r in rs if params.get(r.policy) == r.params]
     extra = [r for rs, _ in done for r in rs if params.get(r.policy) != r.params]
@@ -268,7 +308,7 @@ def run_recipe(
         runs = [[(pid, resolve_params(pid, st.params.get(pid)))] for pid in lr.policies]
         t0 = time.perf_counter()
         jobs = [j | {"batch": batch} for j in _sim_jobs(lrs, st.seed, lr.trials, runs)]
-        res = pool_map(sim_job, jobs, workers, "long run", quiet)
+        res = runner.sims(jobs, "long run")
         timings["long_run_s"] = time.perf_counter() - t0
         summaries.emit("long-run-summary.json", "long_run", lrs, [r for rs in res for r in rs])
     if recipe.no_ordering is not None:
@@ -276,7 +316,7 @@ def run_recipe(
         runs = [[(pid, resolve_params(pid, st.params.get(pid))) for pid in no.policies]]
         t0 = time.perf_counter()
         jobs = [j | {"batch": batch} for j in _sim_jobs(no.scenario, st.seed, no.trials, runs)]
-        res = pool_map(sim_job, jobs, workers, "no ordering", quiet)
+        res = runner.sims(jobs, "no ordering")
         timings["no_ordering_s"] = time.perf_counter() - t0
         summaries.emit("no-ordering-summary.json", "no_ordering", no.scenario,
                        [r for rs in res for r in rs])  # fmt: skip

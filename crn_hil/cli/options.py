@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import sys
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -39,6 +40,14 @@ batch_option = click.option(
     help="Runs stepped together in one batched engine (each run's result is the same "
     "bytes as alone). Default: as many as fit in 512 MiB (every run, on the paper "
     "profile); 1 = one run after the other.",
+)
+start_time_option = click.option(
+    "--start-time",
+    default=None,
+    metavar="UTC",
+    help="When frame 0 starts, ISO 8601 UTC (e.g. 2025-06-01T12:00:00Z): the recording's log "
+    "times are Unix-epoch ns from it. Default: the scenario's [run] start_time "
+    "(2024-01-01T00:00:00Z unless the file sets it), never the wall clock.",
 )
 param_option = click.option(
     "--param",
@@ -105,8 +114,11 @@ def capture_spec(
     return CaptureSpec(tuple(paths), loop, start_s or 0.0, full_scale_dbw)
 
 
-def resolve_scenario(spec: str | None, frames: int | None) -> Scenario:
-    """The scenario ``--scenario`` names (a note on stderr if a local file could be meant)."""
+def resolve_scenario(
+    spec: str | None, frames: int | None, start_time: str | None = None
+) -> Scenario:
+    """The scenario ``--scenario`` names (a note on stderr if a local file could be meant),
+    with ``--frames`` and ``--start-time`` when given."""
     from crn_hil.scenario import Scenario, load_scenario, profile_shadows, resolve_scenario_path
 
     scenario = Scenario() if spec is None else load_scenario(spec)
@@ -116,6 +128,8 @@ def resolve_scenario(spec: str | None, frames: int | None) -> Scenario:
             f"not the file {path}; pass --scenario ./{path} to use that file",
             err=True,
         )
+    if start_time is not None:
+        scenario = scenario.with_start_time(start_time)
     return scenario.with_frames(frames) if frames is not None else scenario
 
 
@@ -169,3 +183,63 @@ def frame_bar(desc: str, quiet: bool) -> Callable[[int], contextlib.AbstractCont
             yield bar.update
 
     return opener
+
+
+def scheduler_options(command: Callable) -> Callable:
+    """``--scheduler ADDRESS`` and ``--scheduler-timeout``: a study's runs on a Dask cluster
+    (``cluster_spec`` reads them)."""
+    options = [
+        click.option(
+            "--scheduler",
+            "scheduler",
+            default=None,
+            metavar="ADDRESS",
+            help="Run the study's runs on the Dask scheduler at ADDRESS (tcp://HOST:8786; "
+            "start it with `dask scheduler --host HOST` and `dask worker tcp://HOST:8786` on "
+            "each machine; needs pip install 'crn-hil[dask]' and the same crn-hil on every "
+            "worker). The outputs are the local run's, byte for byte. SigMF captures are read "
+            "by path on the workers: the same path on every machine. See docs/report.md.",
+        ),
+        click.option(
+            "--scheduler-timeout",
+            type=click.FloatRange(min=0, min_open=True),
+            default=10.0,
+            show_default=True,
+            metavar="SECONDS",
+            help="With --scheduler: how long to wait for the scheduler and its first worker.",
+        ),
+    ]
+    for option in reversed(options):
+        command = option(command)
+    return command
+
+
+def cluster_spec(
+    scheduler: str | None,
+    timeout_s: float,
+    *,
+    ship_recordings: bool = False,
+    runs_per_task: int | None = None,
+    quiet: bool = False,
+):
+    """The ``scheduler_options`` as a ``ClusterSpec`` (None without ``--scheduler``; the
+    options that need it are refused without it)."""
+    if scheduler is None:
+        given = [o for o, v in [("--ship-recordings", ship_recordings),
+                                ("--runs-per-task", runs_per_task)] if v]  # fmt: skip
+        if given:
+            raise PolicyError(f"{given[0]} goes with --scheduler ADDRESS; give the scheduler")
+        return None
+    from tqdm import tqdm
+
+    from crn_hil.app.cluster import check_address  # Dask missing: its error, before any work
+    from crn_hil.app.cluster_tasks import ClusterSpec
+
+    check_address(scheduler)
+
+    def note(line: str) -> None:
+        tqdm.write(line, file=sys.stderr)  # above a progress bar, not into it
+
+    return ClusterSpec(
+        scheduler, timeout_s, ship_recordings, runs_per_task, None if quiet else note
+    )
