@@ -163,7 +163,7 @@ def test_recipe_batched_equals_one_run_at_a_time(tmp_path):
     for i, (recs, batch) in enumerate([("a", None), ("b", 1), ("a", 1)]):
         recipe = tmp_path / f"study-{i}.toml"
         recipe.write_text(text.format(recs))
-        ran = run_recipe(load_recipe(recipe), tmp_path / f"out-{i}", True, 1, batch)
+        ran = run_recipe(load_recipe(recipe), tmp_path / f"out-{i}", True, 1, batch=batch)
         assert ran.recorded == (0 if i == 2 else 2)
         # every key but the study's (it names the recipe file)
         docs.append([{k: v for k, v in doc.items() if k != "study"} for _, doc in ran.docs])
