@@ -29,10 +29,13 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from importlib.metadata import version
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import crn_hil
 from crn_hil.errors import CaptureError, SchedulerError
+
+if TYPE_CHECKING:
+    from crn_hil.rf.interference import InterferenceSource
 
 #: what must be equal on the client and every worker for the same bytes
 _LIBRARIES = ("numpy", "scipy", "filterpy")
@@ -112,12 +115,13 @@ def simulate_task(task: dict[str, Any]) -> tuple[list, dict[int, tuple[int, dict
     records: dict[int, tuple[int, dict[str, Any]]] = {}
     source_for = None
     if opened is not None:
-        from crn_hil.rf.capture import SharedTape
 
-        def source_for(trial: int, seed: int) -> SharedTape:
+        def source_for(trial: int, seed: int) -> InterferenceSource:
+            # one source per trial: the batched engine makes each of its frames once for
+            # all the trial's runs
             source, md = trial_source(opened, scenario, seed)
             records[trial] = (seed, md)
-            return SharedTape(source)
+            return source
 
     return run_batch(scenario, task["runs"], source_for=source_for), records
 

@@ -30,7 +30,7 @@ from typing import TYPE_CHECKING, Any
 from tqdm import tqdm
 
 from crn_hil.app.interference import META_KEY, open_interference, trial_source
-from crn_hil.app.replay import replay_recording
+from crn_hil.app.replay import replay_runs
 from crn_hil.io.log.frame_writer import FrameLogger
 from crn_hil.io.log.reader import open_run_log
 from crn_hil.io.log.run_info import make_run_info
@@ -38,7 +38,7 @@ from crn_hil.io.log.writer import RunLogWriter
 from crn_hil.policies import resolve_params
 from crn_hil.rf.capture_spec import CaptureSpec
 from crn_hil.rf.geometry import make_geometry
-from crn_hil.run.engine import TrialResult, run_trial
+from crn_hil.run.engine import RunInputs, TrialResult, run_batch
 from crn_hil.run.summary import build_summary, write_summary
 from crn_hil.scenario import Scenario, scenario_from_dict
 from crn_hil.seeding import trial_seed
@@ -73,22 +73,30 @@ def _recording_ok(path: Path, scenario: Scenario, seed: int, spec: CaptureSpec |
 
 
 def _record(path: Path, scenario: Scenario, seed: int, trial: int, policy: str,
-            params: dict[str, Any], spec: CaptureSpec | None = None) -> TrialResult:  # fmt: skip
+            params: dict[str, Any], spec: CaptureSpec | None = None,
+            others: Runs = (), batch: int | None = None) -> list[TrialResult]:  # fmt: skip
     """Record one trial in-process (``RunLogWriter`` writes ``path.part`` and renames it
     when complete, so an interrupted study never leaves a partial recording to reuse).
-    ``spec``: a capture as the tape (its SHA-512 already checked by the recipe's run)."""
+    ``spec``: a capture as the tape (its SHA-512 already checked by the recipe's run).
+
+    ``others`` (policy, parameters) run beside the recording on the same interference, in
+    one batch, and give what their replays on the recording give (the recording holds
+    that interference bit for bit); returns the recorded run's result, then theirs."""
     info = make_run_info(scenario, seed, policy, params, trial=trial)
     source = None
     opened = open_interference(spec, scenario, hashes_checked=True)
     if opened is not None:
         source, info.extra[META_KEY] = trial_source(opened, scenario, seed)
+    geometry = make_geometry(scenario, seed)
     with RunLogWriter(path, force=True) as w:
         w.start(info)
-        logger = FrameLogger(w, scenario, make_geometry(scenario, seed), views_on=False)
-        result = run_trial(
-            scenario, policy, seed, trial=trial, params=params, source=source, observer=logger
-        )
-    return result
+        logger = FrameLogger(w, scenario, geometry, views_on=False)
+        runs = [RunInputs(scenario, policy, seed, trial, params, source, geometry, logger)]
+        for pid, p in others:
+            # as a replay resolves them: the recorded policy from its recorded parameters
+            p = resolve_params(pid, (params if pid == policy else {}) | dict(p or {}))
+            runs.append(RunInputs(scenario, pid, seed, trial, p, source, geometry))
+        return run_batch(runs, batch=batch)
 
 
 def _spec(job: dict[str, Any]) -> CaptureSpec | None:
@@ -99,25 +107,30 @@ def _spec(job: dict[str, Any]) -> CaptureSpec | None:
 
 
 def trial_job(job: dict[str, Any]) -> tuple[list[TrialResult], bool]:
-    """Record (or reuse) trial ``t``'s recording; replay every wanted (policy, params)."""
+    """Record (or reuse) trial ``t``'s recording and run every wanted (policy, params) on
+    its interference: beside the recording in one batch, or replayed on it together."""
     scenario = scenario_from_dict(job["scenario"])
     t, seed, path = job["trial"], job["seed"], Path(job["recording"])
     rec_policy, rec_params = job["record_policy"], job["record_params"]
+    batch = job.get("batch")
     done: dict[tuple[str, str], TrialResult] = {}
     recorded = False
     spec = _spec(job)
+    rec_key = (rec_policy, json.dumps(rec_params, sort_keys=True))
+    wanted = {(p, json.dumps(params, sort_keys=True)): (p, params) for p, params in job["runs"]}
     if path.exists():
         _recording_ok(path, scenario, seed, spec)
+        # every policy and variant of the trial on one reading of the recording
+        done.update(zip(wanted, replay_runs(path, list(wanted.values()), batch), strict=True))
     else:
-        r = _record(path, scenario, seed, t, rec_policy, rec_params, spec)
-        done[(rec_policy, json.dumps(rec_params, sort_keys=True))] = r
+        others = {key: run for key, run in wanted.items() if key != rec_key}
+        ran = _record(path, scenario, seed, t, rec_policy, rec_params, spec,
+                      list(others.values()), batch)  # fmt: skip
+        done.update(zip([rec_key, *others], ran, strict=True))
         recorded = True
     out = []
     for pid, params in job["runs"]:
-        key = (pid, json.dumps(params, sort_keys=True))
-        if key not in done:
-            (done[key],) = replay_recording(path, [pid], params={pid: params})
-        r = done[key]
+        r = done[(pid, json.dumps(params, sort_keys=True))]
         r.trial = t
         out.append(r)
     return out, recorded
@@ -126,10 +139,9 @@ def trial_job(job: dict[str, Any]) -> tuple[list[TrialResult], bool]:
 def sim_job(job: dict[str, Any]) -> list[TrialResult]:
     """Every (policy, params) of ``job`` in-process on synthesised interference."""
     scenario = scenario_from_dict(job["scenario"])
-    return [
-        run_trial(scenario, pid, job["seed"], trial=job["trial"], params=params)
-        for pid, params in job["runs"]
-    ]
+    seed, trial = job["seed"], job["trial"]
+    runs = [RunInputs(scenario, pid, seed, trial, params) for pid, params in job["runs"]]
+    return run_batch(runs, batch=job.get("batch"))
 
 
 class _Here:
@@ -253,16 +265,24 @@ class _Summaries:
 
 
 def run_recipe(
-    recipe: Recipe, out: Path, quiet: bool, workers: int | None, cluster: ClusterSpec | None = None
+    recipe: Recipe,
+    out: Path,
+    quiet: bool,
+    workers: int | None,
+    cluster: ClusterSpec | None = None,
+    batch: int | None = None,
 ) -> RecipeRun:
     """Record/replay/simulate what the recipe asks; write the summaries; return them.
-    ``cluster``: run the jobs on that Dask scheduler (the same summaries, byte for byte)."""
+    ``cluster``: run the jobs on that Dask scheduler (the same summaries, byte for byte).
+    ``batch``: the runs of a job (a trial's runs, a group of in-process runs) stepped
+    together, at most (default as many as fit the engine's memory bound; 1 = one by one)."""
     with contextlib.ExitStack() as stack:  # holds the cluster's connection, if any
-        return _run_recipe(recipe, out, quiet, workers, cluster, stack)
+        return _run_recipe(recipe, out, quiet, workers, cluster, stack, batch)
 
 
 def _run_recipe(recipe: Recipe, out: Path, quiet: bool, workers: int | None,
-                cluster: ClusterSpec | None, stack: contextlib.ExitStack) -> RecipeRun:  # fmt: skip
+                cluster: ClusterSpec | None, stack: contextlib.ExitStack,
+                batch: int | None) -> RecipeRun:  # fmt: skip
     st = recipe.study
     workers = workers if workers is not None else recipe.workers
     workers = workers or os.cpu_count() or 1
@@ -271,7 +291,7 @@ def _run_recipe(recipe: Recipe, out: Path, quiet: bool, workers: int | None,
     opened = open_interference(st.interference, st.scenario)  # checked once, before anything
     runner = stack.enter_context(_runner(cluster, workers, quiet, rec_dir, opened))
     rec_dir.mkdir(parents=True, exist_ok=True)
-    jobs = _trial_jobs(recipe, params, rec_dir)
+    jobs = [j | {"batch": batch} for j in _trial_jobs(recipe, params, rec_dir)]
     timings: dict[str, float] = {}
     t0 = time.perf_counter()
     done = runner.trials(jobs, "record+replay")
@@ -287,14 +307,16 @@ def _run_recipe(recipe: Recipe, out: Path, quiet: bool, workers: int | None,
         lrs = lr.scenario
         runs = [[(pid, resolve_params(pid, st.params.get(pid)))] for pid in lr.policies]
         t0 = time.perf_counter()
-        res = runner.sims(_sim_jobs(lrs, st.seed, lr.trials, runs), "long run")
+        jobs = [j | {"batch": batch} for j in _sim_jobs(lrs, st.seed, lr.trials, runs)]
+        res = runner.sims(jobs, "long run")
         timings["long_run_s"] = time.perf_counter() - t0
         summaries.emit("long-run-summary.json", "long_run", lrs, [r for rs in res for r in rs])
     if recipe.no_ordering is not None:
         no = recipe.no_ordering
         runs = [[(pid, resolve_params(pid, st.params.get(pid))) for pid in no.policies]]
         t0 = time.perf_counter()
-        res = runner.sims(_sim_jobs(no.scenario, st.seed, no.trials, runs), "no ordering")
+        jobs = [j | {"batch": batch} for j in _sim_jobs(no.scenario, st.seed, no.trials, runs)]
+        res = runner.sims(jobs, "no ordering")
         timings["no_ordering_s"] = time.perf_counter() - t0
         summaries.emit("no-ordering-summary.json", "no_ordering", no.scenario,
                        [r for rs in res for r in rs])  # fmt: skip

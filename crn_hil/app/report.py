@@ -80,6 +80,7 @@ class ReportRun:
 def _inputs(
     paths: Sequence[Path], out: Path, settle_frame: int | None, detection_blocks: int | None,
     workers: int | None, quiet: bool, notes: list[str], cluster: ClusterSpec | None,
+    batch: int | None = None,
 ) -> tuple[list[tuple[str, dict[str, Any]]], int, int]:  # fmt: skip
     """The summaries to report on, the settle frame and the detection blocks."""
     if not any(p.suffix == ".toml" for p in paths):
@@ -96,7 +97,8 @@ def _inputs(
     recipe = load_recipe(paths[0])
     settle = settle_frame if settle_frame is not None else recipe.settle_frame
     blocks = detection_blocks or recipe.detection_blocks
-    ran = run_recipe(recipe, out, quiet, workers, cluster)  # makes ``out`` once inputs are checked
+    # makes ``out`` once its inputs are checked
+    ran = run_recipe(recipe, out, quiet, workers, cluster, batch)
     notes.append(
         f"recordings in {ran.recordings}: {ran.recorded} recorded now, "
         f"{ran.trials - ran.recorded} reused"
@@ -113,6 +115,7 @@ def make_report(
     detection_blocks: int | None = None,
     workers: int | None = None,
     quiet: bool = False,
+    batch: int | None = None,
     command: str | None = None,
     cluster: ClusterSpec | None = None,
 ) -> ReportRun:
@@ -124,7 +127,7 @@ def make_report(
     t_start = time.perf_counter()
     notes: list[str] = []
     docs, settle, blocks = _inputs(
-        paths, out, settle_frame, detection_blocks, workers, quiet, notes, cluster
+        paths, out, settle_frame, detection_blocks, workers, quiet, notes, cluster, batch
     )
     inputs = group_summaries(docs)
     main = inputs.main

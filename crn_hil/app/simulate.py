@@ -37,6 +37,7 @@ if TYPE_CHECKING:
     from crn_hil.app.cluster_tasks import ClusterSpec
     from crn_hil.io.sigmf_files.interference import OpenedCaptures
     from crn_hil.rf.capture_spec import CaptureSpec
+    from crn_hil.rf.interference import InterferenceSource
 
 SETTLE_FRAME = 150  # the study table's "after convergence" error columns start here
 
@@ -135,22 +136,23 @@ def refuse_study_with(
 
 
 def _run_here(
-    sim: Simulation, progress: Callable[[int], None] | None
+    sim: Simulation, progress: Callable[[int], None] | None, batch: int | None
 ) -> tuple[list[TrialResult], list[tuple[int, int, dict[str, Any]]]]:
     """Every (trial, policy) in this process, and each trial's capture record."""
     records: list[tuple[int, int, dict[str, Any]]] = []
     source_for = None
     if sim.interference is not None:
-        from crn_hil.rf.capture import SharedTape
 
-        def source_for(trial: int, seed: int) -> SharedTape:
+        def source_for(trial: int, seed: int) -> InterferenceSource:
+            # one source per trial: the engine makes each of its frames once for all the
+            # trial's policies
             source, md = trial_source(sim.interference, sim.scenario, seed)
             records.append((trial, seed, md))
-            return SharedTape(source)
+            return source
 
     results = simulate_trials(
         sim.scenario, sim.policies, sim.trials, sim.seed, sim.params, progress=progress,
-        source_for=source_for,
+        source_for=source_for, batch=batch,
     )  # fmt: skip
     return results, records
 
@@ -159,13 +161,15 @@ def run_simulation(
     sim: Simulation,
     progress: Callable[[int], None] | None = None,
     cluster: ClusterSpec | None = None,
+    batch: int | None = None,
 ) -> dict[str, Any]:
     """Run every (trial, policy); write and return the summary document.
 
     ``cluster``: run them on that Dask scheduler instead of in this process (the same
-    summary, byte for byte; ``crn_hil.app.cluster``)."""
+    summary, byte for byte; ``crn_hil.app.cluster``). ``batch``: runs stepped together in
+    this process (default as many as fit the engine's memory bound; 1 = one by one)."""
     if cluster is None:
-        results, records = _run_here(sim, progress)
+        results, records = _run_here(sim, progress, batch)
     else:
         from crn_hil.app.cluster import simulate_runs
 

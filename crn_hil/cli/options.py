@@ -32,6 +32,15 @@ frames_option = click.option(
     default=None,
     help="Override the scenario's frame count.",
 )
+batch_option = click.option(
+    "--batch",
+    type=click.IntRange(min=1),
+    default=None,
+    metavar="N",
+    help="Runs stepped together in one batched engine (each run's result is the same "
+    "bytes as alone). Default: as many as fit in 512 MiB (every run, on the paper "
+    "profile); 1 = one run after the other.",
+)
 start_time_option = click.option(
     "--start-time",
     default=None,
