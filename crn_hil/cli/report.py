@@ -11,7 +11,7 @@ from pathlib import Path
 
 import click
 
-from crn_hil.cli.options import cluster_spec, scheduler_options
+from crn_hil.cli.options import batch_option, cluster_spec, scheduler_options
 
 
 @click.command()
@@ -52,10 +52,11 @@ from crn_hil.cli.options import cluster_spec, scheduler_options
     "Without it the workers read and write the recordings directory by its path, which "
     "must then be on a filesystem every machine mounts at the same path (checked).",
 )
+@batch_option
 @click.option("--quiet", is_flag=True, help="No progress bars.")
 def report(
     inputs, out_dir, settle_frame, detection_blocks, workers, scheduler, scheduler_timeout,
-    ship_recordings, quiet,
+    ship_recordings, batch, quiet,
 ):  # fmt: skip
     """Figures and tables from a study recipe (replays/*.toml) or from summary JSON files."""
     from crn_hil.app.report import make_report
@@ -75,6 +76,7 @@ def report(
         detection_blocks=detection_blocks,
         workers=workers,
         quiet=quiet,
+        batch=batch,
         command=command,
         cluster=cluster,
     )
