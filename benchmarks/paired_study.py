@@ -37,7 +37,7 @@ from typing import Any
 
 import numpy as np
 
-from crn_hil.study.report import Group
+from crn_hil.study.groups import Group
 from crn_hil.study.stats import bootstrap_value
 from crn_hil.study.tables import regret_fraction
 
