@@ -138,7 +138,7 @@ def _checked_job(job: dict[str, Any]) -> None:
 def shared_trial_task(job: dict[str, Any]) -> tuple[list, bool]:
     """A recipe trial whose recording is on a shared path (``job["recording"]``, absolute):
     the client's mark must be in its directory, or the path is not shared."""
-    from crn_hil.app.recipe import trial_job
+    from crn_hil.app.recipe_jobs import trial_job
 
     _checked_job(job)
     directory = Path(job["recording"]).parent
@@ -155,7 +155,7 @@ def shipped_trial_task(job: dict[str, Any], data: bytes | None) -> tuple[list, b
     """A recipe trial whose recording travels as bytes: ``data`` (the client's recording,
     None: none yet) is written to a private directory and replayed; a recording made here
     is returned as bytes for the client to keep."""
-    from crn_hil.app.recipe import trial_job
+    from crn_hil.app.recipe_jobs import trial_job
 
     _checked_job(job)
     with tempfile.TemporaryDirectory(prefix="crn-hil-") as tmp:
@@ -167,8 +167,8 @@ def shipped_trial_task(job: dict[str, Any], data: bytes | None) -> tuple[list, b
 
 
 def sim_task(job: dict[str, Any]) -> list:
-    """A recipe's in-process runs (``crn_hil.app.recipe.sim_job``) after the checks."""
-    from crn_hil.app.recipe import sim_job
+    """A recipe's in-process runs (``crn_hil.app.recipe_jobs.sim_job``) after the checks."""
+    from crn_hil.app.recipe_jobs import sim_job
 
     _checked_job(job)
     return sim_job(job)

@@ -29,119 +29,17 @@ from typing import TYPE_CHECKING, Any
 
 from tqdm import tqdm
 
-from crn_hil.app.interference import META_KEY, open_interference, trial_source
-from crn_hil.app.replay import replay_runs
-from crn_hil.io.log.frame_writer import FrameLogger
-from crn_hil.io.log.reader import open_run_log
-from crn_hil.io.log.run_info import make_run_info
-from crn_hil.io.log.writer import RunLogWriter
+from crn_hil.app.interference import open_interference
+from crn_hil.app.recipe_jobs import Runs, sim_job, trial_job
 from crn_hil.policies import resolve_params
-from crn_hil.rf.capture_spec import CaptureSpec
-from crn_hil.rf.geometry import make_geometry
-from crn_hil.run.engine import RunInputs, TrialResult, run_batch
+from crn_hil.run.engine import TrialResult
 from crn_hil.run.summary import build_summary, write_summary
-from crn_hil.scenario import Scenario, scenario_from_dict
+from crn_hil.scenario import Scenario
 from crn_hil.seeding import trial_seed
-from crn_hil.study.report_recipe import Recipe, RecipeError
+from crn_hil.study.report_recipe import Recipe
 
 if TYPE_CHECKING:
     from crn_hil.app.cluster_tasks import ClusterSpec
-
-Runs = list[tuple[str, dict[str, Any]]]  # (policy id, resolved parameters)
-
-
-# -- jobs (top-level functions: they run in worker processes) ------------------------------
-def _recording_ok(path: Path, scenario: Scenario, seed: int, spec: CaptureSpec | None) -> None:
-    info = open_run_log(path).info
-    if info.seed != seed or scenario_from_dict(info.scenario) != scenario:
-        raise RecipeError(
-            f"{path} exists but was recorded with another scenario or seed (seed "
-            f"{info.seed}, scenario {info.scenario.get('name')!r}; wanted seed {seed}, "
-            f"scenario {scenario.name!r}); delete it or set another `recordings` directory"
-        )
-    md = info.extra.get(META_KEY)
-    md = md if isinstance(md, dict) else {}
-    want = None if spec is None else [str(Path(p).resolve()) for p in spec.paths]
-    got = md.get("sources")
-    keys = ("loop", "start_s", "full_scale_dbw")
-    if got != want or (spec is not None and any(md.get(k) != getattr(spec, k) for k in keys)):
-        raise RecipeError(
-            f"{path} exists but its interference is not the recipe's (recorded: "
-            f"{got or 'synthesised'}; wanted: {want or 'synthesised'}); delete it or set "
-            "another `recordings` directory"
-        )
-
-
-def _record(path: Path, scenario: Scenario, seed: int, trial: int, policy: str,
-            params: dict[str, Any], spec: CaptureSpec | None = None,
-            others: Runs = (), batch: int | None = None) -> list[TrialResult]:  # fmt: skip
-    """Record one trial in-process (``RunLogWriter`` writes ``path.part`` and renames it
-    when complete, so an interrupted study never leaves a partial recording to reuse).
-    ``spec``: a capture as the tape (its SHA-512 already checked by the recipe's run).
-
-    ``others`` (policy, parameters) run beside the recording on the same interference, in
-    one batch, and give what their replays on the recording give (the recording holds
-    that interference bit for bit); returns the recorded run's result, then theirs."""
-    info = make_run_info(scenario, seed, policy, params, trial=trial)
-    source = None
-    opened = open_interference(spec, scenario, hashes_checked=True)
-    if opened is not None:
-        source, info.extra[META_KEY] = trial_source(opened, scenario, seed)
-    geometry = make_geometry(scenario, seed)
-    with RunLogWriter(path, force=True) as w:
-        w.start(info)
-        logger = FrameLogger(w, scenario, geometry, views_on=False)
-        runs = [RunInputs(scenario, policy, seed, trial, params, source, geometry, logger)]
-        for pid, p in others:
-            # as a replay resolves them: the recorded policy from its recorded parameters
-            p = resolve_params(pid, (params if pid == policy else {}) | dict(p or {}))
-            runs.append(RunInputs(scenario, pid, seed, trial, p, source, geometry))
-        return run_batch(runs, batch=batch)
-
-
-def _spec(job: dict[str, Any]) -> CaptureSpec | None:
-    d = job.get("interference")
-    if d is None:
-        return None
-    return CaptureSpec(tuple(d["captures"]), d["loop"], d["start_s"], d["full_scale_dbw"])
-
-
-def trial_job(job: dict[str, Any]) -> tuple[list[TrialResult], bool]:
-    """Record (or reuse) trial ``t``'s recording and run every wanted (policy, params) on
-    its interference: beside the recording in one batch, or replayed on it together."""
-    scenario = scenario_from_dict(job["scenario"])
-    t, seed, path = job["trial"], job["seed"], Path(job["recording"])
-    rec_policy, rec_params = job["record_policy"], job["record_params"]
-    batch = job.get("batch")
-    done: dict[tuple[str, str], TrialResult] = {}
-    recorded = False
-    spec = _spec(job)
-    rec_key = (rec_policy, json.dumps(rec_params, sort_keys=True))
-    wanted = {(p, json.dumps(params, sort_keys=True)): (p, params) for p, params in job["runs"]}
-    if path.exists():
-        _recording_ok(path, scenario, seed, spec)
-        # every policy and variant of the trial on one reading of the recording
-        done.update(zip(wanted, replay_runs(path, list(wanted.values()), batch), strict=True))
-    else:
-        others = {key: run for key, run in wanted.items() if key != rec_key}
-        ran = _record(path, scenario, seed, t, rec_policy, rec_params, spec,
-                      list(others.values()), batch)  # fmt: skip
-        done.update(zip([rec_key, *others], ran, strict=True))
-        recorded = True
-    out = []
-    for pid, params in job["runs"]:
-        r = done[(pid, json.dumps(params, sort_keys=True))]
-        r.trial = t
-        out.append(r)
-    return out, recorded
-
-
-def sim_job(job: dict[str, Any]) -> list[TrialResult]:
-    """Every (policy, params) of ``job`` in-process on synthesised interference."""
-    scenario = scenario_from_dict(job["scenario"])
-    seed, trial = job["seed"], job["trial"]
-    runs = [RunInputs(scenario, pid, seed, trial, params) for pid, params in job["runs"]]
-    return run_batch(runs, batch=job.get("batch"))
 
 
 class _Here:
