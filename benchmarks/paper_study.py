@@ -22,7 +22,7 @@ import numpy as np
 from crn_hil.run.convergence import convergence_frame
 from crn_hil.run.simulation import simulate_trials
 from crn_hil.run.summary import build_summary, write_summary
-from crn_hil.scenario import load_scenario
+from crn_hil.scenario_files import load_scenario
 from crn_hil.study.recipe import load_study
 from crn_hil.study.tables import format_table, study_headers, study_rows
 
