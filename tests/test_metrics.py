@@ -130,9 +130,9 @@ def test_convergence_within_one_db_is_looser_than_five_percent():
 def _documented_run_keys() -> set[str]:
     text = SUMMARY_DOC.read_text()
     table = text[text.index("Per run (K = frames") :]
-    table = table[: table.index("\n\n", table.index("| key |"))]
+    table = table[table.index("| key |") :] + "\n\n"  # the table may end the file
     keys = set()
-    for row in table.splitlines()[2:]:
+    for row in table[: table.index("\n\n")].splitlines()[2:]:
         keys |= set(re.findall(r"`([a-z0-9_]+)`", row.split("|")[1]))
     return keys
 
