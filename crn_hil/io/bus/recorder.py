@@ -15,9 +15,9 @@ every frame that missed its deadline and by how much.
 
 from __future__ import annotations
 
-import json
 import time
 from dataclasses import dataclass, field
+from typing import Any
 
 from crn_hil.io.bus.protocol import (
     POLL_S,
@@ -54,7 +54,6 @@ class RecorderReport:
     messages: int = 0
     complete: bool = False
     missing: dict[int, list[int]] = field(default_factory=dict)
-    late_frames: int = 0
     late_ms: dict[int, float] = field(default_factory=dict)  # frame: ms past its deadline
     held: dict[int, tuple[float, int | None]] = field(default_factory=dict)  # frame: (s, by)
     dropped: dict[int, tuple[int, str]] = field(default_factory=dict)  # node: (frame, why)
@@ -124,26 +123,24 @@ class BusRecorder:
     def _f(self, k: int) -> _Frame:
         return self.frames.setdefault(k, _Frame())
 
-    def on_message(self, msg: BusMessage) -> None:
+    def on_message(self, msg: BusMessage, obj: Any) -> None:
+        """One admitted message and what ``Inbound.admit`` decoded of it."""
         topic = self._topics.get(msg.key)
         if topic is not None:
-            self._part(topic, msg.payload, msg.sender)
+            self._part(topic, obj, msg.payload, msg.sender)
             return
         name = self._keys.get(msg.key)
         if name == "eos":
-            self.eos = int(json.loads(msg.payload)["frames"])
+            self.eos = int(obj["frames"])
         elif name == "frame_done":
-            header = json.loads(msg.payload)
-            self._f(header["frame"]).done = header
+            self._f(obj["frame"]).done = obj
         elif name == "dropped":
-            d = json.loads(msg.payload)
-            self.report.dropped.setdefault(d["node"], (d["frame"], d["reason"]))
+            self.report.dropped.setdefault(obj["node"], (obj["frame"], obj["reason"]))
 
-    def _part(self, topic: str, p: bytes, sender: str) -> None:
-        """One received message: ``p`` holds the codec bytes of ``topic``."""
+    def _part(self, topic: str, obj: Any, p: bytes, sender: str) -> None:
+        """One received message of ``topic``: ``obj`` decoded from its codec bytes ``p``."""
         self.report.senders.setdefault(topic, set()).add(sender)
         entry = self._entry[topic]
-        obj = codec.decode(entry.schema, p)
         k = 0 if entry.per == "once" else obj.frame
         if k < self.next:  # e.g. an estimate after its frame was fused and written
             return
@@ -204,7 +201,6 @@ class BusRecorder:
         for m in done["missing"]:
             r.missing.setdefault(m, []).append(k)
         if done["late_s"] > 0:
-            r.late_frames += 1
             r.late_ms[k] = round(done["late_s"] * 1e3, 1)
         if done["held_s"] >= HELD_S:
             r.held[k] = (round(done["held_s"], 3), done["held_by"])
@@ -217,7 +213,7 @@ class BusRecorder:
             "frames_recorded": str(r.frames),
             "frames_expected": str(self.ctx.frames),
             "missing": _js({str(m): v for m, v in sorted(r.missing.items())}),
-            "late_frames": str(r.late_frames),
+            "late_frames": str(len(r.late_ms)),
             "deadline_misses_ms": _js({str(k): v for k, v in sorted(r.late_ms.items())}),
             "held_up": _js(held),
             "dropped": _js(dropped),
@@ -259,12 +255,13 @@ def run_recorder(
             if msg is None:
                 continue
             if msg.kind == "put":
-                if inbound.admit(msg) is None:  # foreign or malformed: counted, not recorded
+                obj = inbound.admit(msg)
+                if obj is None:  # foreign or malformed: counted, not recorded
                     continue
                 if msg.key == shut_key:
                     interrupted = "the coordinator shut the run down before the end"
                     break
-                rec.on_message(msg)
+                rec.on_message(msg, obj)
                 rec.pump()
                 if rec.next >= reported + WRITTEN_EVERY:  # the CC keeps the backlog bounded
                     reported = rec.next
