@@ -31,8 +31,8 @@ from crn_hil.io.bus import protocol, roles
 from crn_hil.io.bus.roles import BusConf
 from crn_hil.io.bus.security import Credentials, tls_from_options
 from crn_hil.io.bus.transport import DEFAULT_CONNECT_TIMEOUT_S
+from crn_hil.io.log import DEFAULT_CHUNK_SIZE
 from crn_hil.io.log.run_info import make_run_info
-from crn_hil.io.log.writer import DEFAULT_CHUNK_SIZE
 
 
 def _auth_options(f):

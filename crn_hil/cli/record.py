@@ -26,7 +26,7 @@ from crn_hil.cli.options import (
 )
 from crn_hil.errors import RecordingError
 from crn_hil.files import part_path
-from crn_hil.io.log.writer import DEFAULT_CHUNK_SIZE
+from crn_hil.io.log import DEFAULT_CHUNK_SIZE
 
 DEFAULT_POLICY = "h-etp"
 

@@ -29,12 +29,11 @@ from mcap.writer import CompressionType, Writer
 from crn_hil import __version__
 from crn_hil.errors import RecordingError
 from crn_hil.files import final_path, part_path, publish
-from crn_hil.io.log import codec, topics
+from crn_hil.io.log import DEFAULT_CHUNK_SIZE, codec, topics
 from crn_hil.io.log.run_info import RUN_METADATA_NAME, RunInfo, run_metadata, seal_metadata
 from crn_hil.scenario import Scenario, scenario_from_dict
 
 LIBRARY = f"crn-hil/{__version__}"
-DEFAULT_CHUNK_SIZE = 256 * 1024  # uncompressed bytes; bounds what a crash can lose
 MAX_CHUNK_SIZE = 64 << 20  # readers refuse chunks that claim much more (decompression bombs)
 _COMPRESSION = {
     "zstd": CompressionType.ZSTD,
