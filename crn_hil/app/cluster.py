@@ -225,15 +225,18 @@ def simulate_runs(
     runs: Sequence[RunSpec],
     interference: OpenedCaptures | None = None,
     progress: Callable[[int], None] | None = None,
+    batch: int | None = None,
 ) -> tuple[list[TrialResult], list[tuple[int, int, dict[str, Any]]]]:
     """The results of ``runs`` in their order, and (trial, seed, run-info record) of each
     trial's captured interference in trial order (none on synthesised interference).
-    ``progress`` gets the frames of each batch when it is done."""
+    ``progress`` gets the frames of each batch when it is done; ``batch``: runs a worker
+    steps together (as in this process)."""
     inter, infos = _capture_job(interference)
     with connect(spec) as cluster:
         size = spec.runs_per_task or math.ceil(len(runs) / (TASKS_PER_THREAD * cluster.threads))
         parts = batches(runs, max(1, size))
         common = {"environment": environment(), "scenario": scenario, "interference": inter}
+        common["batch"] = batch
         tasks = [(common | {"runs": b, "capture_infos": infos},) for b in parts]
         frames = scenario.run.frames
         done = cluster.map(

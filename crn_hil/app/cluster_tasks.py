@@ -35,7 +35,7 @@ import crn_hil
 from crn_hil.errors import CaptureError, SchedulerError
 
 if TYPE_CHECKING:
-    from crn_hil.rf.interference import InterferenceSource
+    pass
 
 #: what must be equal on the client and every worker for the same bytes
 _LIBRARIES = ("numpy", "scipy", "filterpy")
@@ -106,24 +106,13 @@ def _opened_captures(d: dict[str, Any] | None, infos: list[dict[str, Any]] | Non
 def simulate_task(task: dict[str, Any]) -> tuple[list, dict[int, tuple[int, dict[str, Any]]]]:
     """Run ``task["runs"]`` (RunSpec) of ``task["scenario"]``; the results in order, and for
     captured interference each trial's (seed, run-info record)."""
-    from crn_hil.app.interference import trial_source
-    from crn_hil.run.simulation import run_batch
+    from crn_hil.app.interference import run_on_captures
 
     check_environment(task["environment"])
     scenario = task["scenario"]
     opened = _opened_captures(task["interference"], task["capture_infos"], scenario)
-    records: dict[int, tuple[int, dict[str, Any]]] = {}
-    source_for = None
-    if opened is not None:
-
-        def source_for(trial: int, seed: int) -> InterferenceSource:
-            # one source per trial: the batched engine makes each of its frames once for
-            # all the trial's runs
-            source, md = trial_source(opened, scenario, seed)
-            records[trial] = (seed, md)
-            return source
-
-    return run_batch(scenario, task["runs"], source_for=source_for), records
+    results, records = run_on_captures(scenario, task["runs"], opened, batch=task.get("batch"))
+    return results, {t: (seed, md) for t, seed, md in records}
 
 
 def _checked_job(job: dict[str, Any]) -> None:

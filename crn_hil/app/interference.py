@@ -11,6 +11,7 @@ trial's geometry) and the record of it that goes into the recording's run info.
 
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
 from typing import TYPE_CHECKING, Any
 
 from crn_hil.text import printable
@@ -19,6 +20,8 @@ if TYPE_CHECKING:  # the SigMF reader (sigmf, jsonschema) is imported only when 
     from crn_hil.io.sigmf_files.interference import OpenedCaptures
     from crn_hil.rf.capture import CapturedInterference
     from crn_hil.rf.capture_spec import CaptureSpec
+    from crn_hil.run.engine import TrialResult
+    from crn_hil.run.simulation import RunSpec
     from crn_hil.scenario import Scenario
 
 META_KEY = "interference"  # RunInfo.extra[META_KEY], and the summary's key
@@ -46,6 +49,33 @@ def trial_source(
 
     source = opened.source(scenario, make_geometry(scenario, seed))
     return source, opened.run_metadata(source)
+
+
+def run_on_captures(
+    scenario: Scenario,
+    runs: Sequence[RunSpec],
+    opened: OpenedCaptures | None,
+    progress: Callable[[int], None] | None = None,
+    batch: int | None = None,
+) -> tuple[list[TrialResult], list[tuple[int, int, dict[str, Any]]]]:
+    """``runs`` in the batched engine, each trial's interference from the captures
+    ``opened`` (None: synthesised): the results in order, and (trial, seed, run-info
+    record) of each trial's capture, in trial order (none on synthesised interference)."""
+    from crn_hil.run.simulation import run_batch
+
+    records: dict[int, tuple[int, dict[str, Any]]] = {}
+    source_for = None
+    if opened is not None:
+
+        def source_for(trial: int, seed: int) -> CapturedInterference:
+            # one source per trial: the engine makes each of its frames once for all the
+            # trial's runs
+            source, md = trial_source(opened, scenario, seed)
+            records[trial] = (seed, md)
+            return source
+
+    results = run_batch(scenario, runs, progress, source_for, batch)
+    return results, [(t, seed, md) for t, (seed, md) in sorted(records.items())]
 
 
 def planned_capture(

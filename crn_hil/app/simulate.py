@@ -17,11 +17,15 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from crn_hil.app.interference import META_KEY, open_interference, summary_record, trial_source
+from crn_hil.app.interference import (
+    META_KEY,
+    open_interference,
+    run_on_captures,
+    summary_record,
+)
 from crn_hil.errors import PolicyError
 from crn_hil.policies import get_spec, policy_ids, resolve_params
-from crn_hil.run.metrics import TrialResult
-from crn_hil.run.simulation import simulate_trials, study_runs
+from crn_hil.run.simulation import study_runs
 from crn_hil.run.summary import build_summary, check_summary_path, write_summary
 from crn_hil.scenario import Scenario
 from crn_hil.study.recipe import Study, load_study, merge_params
@@ -37,7 +41,6 @@ if TYPE_CHECKING:
     from crn_hil.app.cluster_tasks import ClusterSpec
     from crn_hil.io.sigmf_files.interference import OpenedCaptures
     from crn_hil.rf.capture_spec import CaptureSpec
-    from crn_hil.rf.interference import InterferenceSource
 
 SETTLE_FRAME = 150  # the study table's "after convergence" error columns start here
 
@@ -135,28 +138,6 @@ def refuse_study_with(
         )
 
 
-def _run_here(
-    sim: Simulation, progress: Callable[[int], None] | None, batch: int | None
-) -> tuple[list[TrialResult], list[tuple[int, int, dict[str, Any]]]]:
-    """Every (trial, policy) in this process, and each trial's capture record."""
-    records: list[tuple[int, int, dict[str, Any]]] = []
-    source_for = None
-    if sim.interference is not None:
-
-        def source_for(trial: int, seed: int) -> InterferenceSource:
-            # one source per trial: the engine makes each of its frames once for all the
-            # trial's policies
-            source, md = trial_source(sim.interference, sim.scenario, seed)
-            records.append((trial, seed, md))
-            return source
-
-    results = simulate_trials(
-        sim.scenario, sim.policies, sim.trials, sim.seed, sim.params, progress=progress,
-        source_for=source_for, batch=batch,
-    )  # fmt: skip
-    return results, records
-
-
 def run_simulation(
     sim: Simulation,
     progress: Callable[[int], None] | None = None,
@@ -168,13 +149,15 @@ def run_simulation(
     ``cluster``: run them on that Dask scheduler instead of in this process (the same
     summary, byte for byte; ``crn_hil.app.cluster``). ``batch``: runs stepped together in
     this process (default as many as fit the engine's memory bound; 1 = one by one)."""
+    runs = study_runs(sim.policies, sim.trials, sim.seed, sim.params)
     if cluster is None:
-        results, records = _run_here(sim, progress, batch)
+        results, records = run_on_captures(sim.scenario, runs, sim.interference, progress, batch)
     else:
         from crn_hil.app.cluster import simulate_runs
 
-        runs = study_runs(sim.policies, sim.trials, sim.seed, sim.params)
-        results, records = simulate_runs(cluster, sim.scenario, runs, sim.interference, progress)
+        results, records = simulate_runs(
+            cluster, sim.scenario, runs, sim.interference, progress, batch
+        )
     summary = build_summary(sim.scenario, sim.seed, results)
     if records:
         summary[META_KEY] = summary_record(records)
