@@ -166,7 +166,7 @@ SHOWN = 8  # per-frame values shown on a line (all of them are in the metadata)
 
 def _link_lines(rep: dict) -> list[str]:
     """The dropped nodes, the frames held up by a node, the missed deadlines (by how much)."""
-    from crn_hil.io.log.events import DROP_REASONS
+    from crn_hil.io.log.run_info import DROP_REASONS
 
     why = DROP_REASONS.get
     out = [

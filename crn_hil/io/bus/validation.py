@@ -31,6 +31,7 @@ import numpy as np
 from crn_hil.io.bus.protocol import Presence, RunContext
 from crn_hil.io.bus.transport import BusMessage
 from crn_hil.io.log import codec, topics
+from crn_hil.io.log.run_info import DROP_REASONS
 from crn_hil.messages import DWELL_MODES
 from crn_hil.rf.radar_equation import SUBARRAYS
 
@@ -39,7 +40,6 @@ MAX_FEEDBACK_VALUES = 1 << 16
 LOG_FIRST = 10  # rejections logged one by one; after that only counted
 #: why the CC dropped a node (``ctl/dropped``): its liveliness token went (the process
 #: ended, or Zenoh closed its silent link), or it sent nothing within the frame timeout
-DROP_REASONS = ("gone", "silent")
 
 Check = Callable[[Any, RunContext], bool]
 

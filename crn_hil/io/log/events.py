@@ -33,6 +33,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
+from crn_hil.io.log.run_info import DROP_REASONS
 from crn_hil.messages import Feedback, IQBlock, NodeEstimate
 from crn_hil.policies.etc_exploration import LIST_KIND
 from crn_hil.rf.emulator import FrameTruth
@@ -41,8 +42,6 @@ from crn_hil.rf.emulator import FrameTruth
 DEBUG, INFO, WARNING, ERROR = 1, 2, 3, 4
 #: what each node's State Transitions series shows, per frame
 NODE_STATES = ("detected", "missed", "collided", "timed out", "dropped")
-#: why the bus dropped a node (the reasons of ``ctl/dropped``), as the events and ``info`` say it
-DROP_REASONS = {"gone": "its liveliness token went", "silent": "silent past the frame timeout"}
 
 
 @dataclass(frozen=True)

@@ -30,6 +30,7 @@ from crn_hil.io.log import codec, topics
 from crn_hil.io.log.parse import RecordScanner, Skipped, read_metadata_at, read_summary
 from crn_hil.io.log.run_info import (
     BUS_METADATA_NAME,
+    DROP_REASONS,
     RUN_METADATA_NAME,
     RunInfo,
     metadata_damage,
@@ -364,7 +365,7 @@ def _drop(v: Any) -> bool:
         isinstance(v, dict)
         and set(v) == {"frame", "reason"}
         and type(v["frame"]) is int
-        and isinstance(v["reason"], str)
+        and v["reason"] in DROP_REASONS
     )
 
 

@@ -31,6 +31,9 @@ from crn_hil.scenario import Scenario
 FORMAT = "crn-hil-mcap/3"
 RUN_METADATA_NAME = "crn-hil.run"
 BUS_METADATA_NAME = "crn-hil.bus"  # the bus recorder's report: frames, missing nodes, senders
+#: why the bus dropped a node for the rest of a run (``ctl/dropped``, the bus record's
+#: ``dropped``), and how the events and ``info`` say it
+DROP_REASONS = {"gone": "its liveliness token went", "silent": "silent past the frame timeout"}
 TIME_BASE = "Unix epoch ns; frame k logged at start_time_utc + (k + 0.5) * frame_s"
 
 
