@@ -8,6 +8,7 @@ Frame k is logged at its middle: ``start_ns + round((k + 0.5) * frame_s * 1e9)``
 
 from __future__ import annotations
 
+import functools
 from datetime import UTC, datetime
 from typing import Any
 
@@ -39,6 +40,7 @@ def utc_text(value: Any, where: str = "start time") -> str:
     return text
 
 
+@functools.cache  # a run asks for its one start time with every message it logs
 def unix_ns(start_time: str) -> int:
     """Integer ns since the Unix epoch of a canonical UTC text (``utc_text``)."""
     d = datetime.fromisoformat(start_time) - _EPOCH
