@@ -83,11 +83,11 @@ def test_trials_frames_and_a_shared_source_mixed(quick):
     assert _batched(runs, batch=2) == alone
 
 
-@settings(max_examples=6, deadline=None, suppress_health_check=[HealthCheck.too_slow],
+@settings(max_examples=20, deadline=None, suppress_health_check=[HealthCheck.too_slow],
           derandomize=True)  # fmt: skip
 @given(
     st.lists(
-        st.tuples(st.sampled_from(POLICIES), st.integers(0, 3), st.booleans()),
+        st.tuples(st.sampled_from(POLICIES), st.integers(0, 30), st.booleans()),
         min_size=2,
         max_size=5,
     )
