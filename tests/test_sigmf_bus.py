@@ -153,3 +153,10 @@ def test_role_commands_started_by_hand_take_the_capture(capdir, tmp_path):
     assert first_difference(inproc, tmp_path / "hand.mcap") is None
     md = open_run_log(tmp_path / "hand.mcap").info.extra["interference"]
     assert md == open_run_log(inproc).info.extra["interference"]
+
+
+def test_a_capture_spec_travels_as_plain_data():
+    """What a job carries to a worker process (``to_dict``) gives the spec back."""
+    spec = CaptureSpec(("/data/a.sigmf-meta", "/data/b.sigmf-meta"), True, 1.5, -12.0)
+    assert CaptureSpec.from_dict(json.loads(json.dumps(spec.to_dict()))) == spec
+    assert CaptureSpec.from_dict(CaptureSpec(("/x.sigmf-meta",)).to_dict()).full_scale_dbw is None

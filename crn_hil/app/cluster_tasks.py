@@ -89,7 +89,7 @@ def _opened_captures(d: dict[str, Any] | None, infos: list[dict[str, Any]] | Non
     from crn_hil.app.interference import open_interference
     from crn_hil.rf.capture_spec import CaptureSpec
 
-    spec = CaptureSpec(tuple(d["captures"]), d["loop"], d["start_s"], d["full_scale_dbw"])
+    spec = CaptureSpec.from_dict(d)
     host = socket.gethostname()
     fix = "captures are read by path: put them at the same path on every machine"
     for p in spec.paths:

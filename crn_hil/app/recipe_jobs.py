@@ -76,7 +76,7 @@ def _spec(job: dict[str, Any]) -> CaptureSpec | None:
     d = job.get("interference")
     if d is None:
         return None
-    return CaptureSpec(tuple(d["captures"]), d["loop"], d["start_s"], d["full_scale_dbw"])
+    return CaptureSpec.from_dict(d)
 
 
 def trial_job(job: dict[str, Any]) -> tuple[list[TrialResult], bool]:

@@ -53,6 +53,11 @@ class CaptureSpec:
             "full_scale_dbw": self.full_scale_dbw,
         }
 
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> CaptureSpec:
+        """The spec ``to_dict`` gave (a job's plain data, already checked)."""
+        return cls(tuple(d["captures"]), d["loop"], d["start_s"], d["full_scale_dbw"])
+
     def input_files(self) -> tuple[Path, ...]:
         """The files a run reads for the spec, as far as their names tell (each capture's
         ``.sigmf-meta`` and ``.sigmf-data``; a collection itself): no output may be one."""
