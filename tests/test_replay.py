@@ -333,3 +333,12 @@ def test_other_chunk_compressions_replay_faithfully(tmp_path, compression):
     replay_recording(rec, "random", out=out)
     diff = first_difference(rec, out)
     assert diff is None, diff.describe()
+
+
+def test_batch_with_the_bus_is_refused(recordings, tmp_path):
+    """--batch steps policies together in one process: with --bus zenoh it would do
+    nothing, so it is refused before any process starts or any file is written."""
+    res = _cli("replay", recordings["random"], "--policy", "all", "--bus", "zenoh", "--batch", 2,
+               "--out", tmp_path / "r.mcap")  # fmt: skip
+    assert res.exit_code == 2 and "leave out --batch" in _one_error_line(res)
+    assert not list(tmp_path.iterdir())

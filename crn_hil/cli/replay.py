@@ -8,6 +8,7 @@ import click
 
 from crn_hil.app.replay import BUSES, plan_replay, replay_source, run_plan
 from crn_hil.cli.options import batch_option, param_option, parse_params
+from crn_hil.errors import TransportError
 
 
 @click.command()
@@ -90,6 +91,11 @@ def replay(
     from crn_hil.run.summary import build_summary, write_summary
     from crn_hil.study.tables import POLICY_HEADERS, format_table, policy_rows
 
+    if batch is not None and bus == "zenoh":
+        raise TransportError(
+            "--batch steps the policies together in this process; with --bus zenoh each "
+            "policy runs as its own process group: leave out --batch (or --bus)"
+        )
     t_open = time.perf_counter()
     plan = plan_replay(
         recording,
