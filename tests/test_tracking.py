@@ -5,6 +5,7 @@ import math
 import numpy as np
 
 from crn_hil.messages import NodeEstimate
+from crn_hil.tracking import tracker
 from crn_hil.tracking.tracker import Tracker
 
 NODE = np.array([[0.0, 0.0]])
@@ -48,3 +49,34 @@ def test_the_angle_is_read_against_the_estimates_own_pointing():
     assert a.update([_estimate(0.0, bearing)]) == 1
     assert b.update([_estimate(0.0, bearing + 0.02)]) == 1
     assert abs((b.state[1] - a.state[1]) - 5000.0 * math.tan(0.02)) < 10.0
+
+
+def test_predict_is_filterpys_bit_for_bit():
+    """Tracker.predict does filterpy's ExtendedKalmanFilter.predict arithmetic (B = 0):
+    stepped side by side from random states and covariances with random F and Q, and from
+    the first (half-frame) and later frames of cv_matrices, x and P agree bit for bit,
+    including a state of signed zeros (filterpy's + B u turns -0.0 into 0.0)."""
+    from filterpy.kalman import ExtendedKalmanFilter
+
+    rng = np.random.default_rng(7)
+    t = Tracker(NODE, TRUTH, np.ones(4), 0.05, 0.5)
+    kf = ExtendedKalmanFilter(dim_x=4, dim_z=3)
+    for k in range(200):
+        x = rng.normal(0.0, 10.0 ** rng.uniform(-3, 4), 4)
+        if k == 0:
+            x = np.array([-0.0, 0.0, -0.0, -0.0])
+        a = rng.normal(size=(4, 4))
+        p = a @ a.T * 10.0 ** rng.uniform(-6, 4)
+        if k % 3 == 0:
+            t._first = k == 0
+            f, q = tracker.cv_matrices(0.025 if k == 0 else 0.05, 0.5)
+            t._frame_fq = tracker.cv_matrices(0.05, 0.5)
+        else:
+            f, q = rng.normal(size=(4, 4)), rng.normal(size=(4, 4))
+            t._first, t._frame_fq = False, (f, q)
+        t.x, t.P = x.copy(), p.copy()
+        kf.x, kf.P, kf.F, kf.Q = x.copy(), p.copy(), f, q
+        t.predict()
+        kf.predict()
+        assert np.array_equal(t.x, kf.x) and np.array_equal(t.P, kf.P)
+        assert t.x.tobytes() == kf.x.tobytes() and t.P.tobytes() == kf.P.tobytes()

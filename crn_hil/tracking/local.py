@@ -133,8 +133,8 @@ class LocalTrack:
 
     def _polar(self) -> tuple[float, float, float, float]:
         """(range m, bearing rad, range sigma m, bearing sigma rad) of the prediction."""
-        x0, x1 = self.tracker.kf.x[:2].tolist()
-        (pxx, pxy), (_, pyy) = self.tracker.kf.P[:2, :2].tolist()
+        x0, x1 = self.tracker.x[:2].tolist()
+        (pxx, pxy), (_, pyy) = self.tracker.P[:2, :2].tolist()
         dx, dy = x0 - self.node_m[0], x1 - self.node_m[1]
         r = max(math.hypot(dx, dy), 1.0)
         cx, cy = dx / r, dy / r  # radial unit vector; the tangential one is (-cy, cx)
@@ -168,7 +168,7 @@ class LocalTrack:
         """(range m, bearing rad) of the next raster cell inside the swath and the disc."""
         fp = self.fp
         r, bearing = self._polar()[:2]
-        x = self.tracker.kf.x
+        x = self.tracker.x
         off_m = math.hypot(x[0] - self.seen_m[0], x[1] - self.seen_m[1])
         self.reach_m = self._reach_m(frame)
         cells = raster(*self._extent(r, self.reach_m + off_m))
@@ -210,7 +210,7 @@ class LocalTrack:
         """Give the track the search region's uncertainty (position: the disc and the
         prediction's offset from its centre; velocity: the fastest speed); return the
         track as it was."""
-        x, p = self.tracker.kf.x.copy(), self.tracker.kf.P.copy()
+        x, p = self.tracker.x.copy(), self.tracker.P.copy()
         off_m = math.hypot(x[0] - self.seen_m[0], x[1] - self.seen_m[1])
         spread_m, v = self.reach_m + off_m, self.max_speed_mps
         self.tracker.reset_to(x, np.array([spread_m, spread_m, v, v]))
@@ -233,7 +233,7 @@ class LocalTrack:
             self.step = 0  # search again, round the updated prediction
         elif confirming is not None:
             self.tracker.reset_to(confirming[0], np.ones(4))
-            self.tracker.kf.P = confirming[1]
+            self.tracker.P = confirming[1]
             self.tracker.predict()  # the frame of the tentative detection, then this one
             self.tracker.predict()
 

@@ -1,4 +1,4 @@
-"""Target tracking: a constant-velocity EKF (filterpy) over nodes' (range, radial velocity,
+"""Target tracking: a constant-velocity EKF over nodes' (range, radial velocity,
 sin angle) measurements. Used by the CC (all nodes) and by every node on its own estimates
 (crn_hil.tracking.local).
 
@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterable
+from functools import lru_cache
 
 import numpy as np
 
@@ -44,16 +45,17 @@ def cv_matrices(dt: float, q: float) -> tuple[np.ndarray, np.ndarray]:
 
 
 def stacked_measurement(
-    x: np.ndarray, nodes_m: np.ndarray, pointing_rad: np.ndarray
+    x: list[float], nodes: list[list[float]], bores: list[float]
 ) -> tuple[np.ndarray, np.ndarray]:
-    """h(x) = [range, radial velocity, sin(bearing - pointing)] seen from each node, stacked
-    (3k,), and its Jacobian (3k, 4). Scalar math: k is at most a handful of nodes, where
-    numpy's per-call overhead would cost more than the arithmetic."""
-    x0, x1, x2, x3 = x.tolist()
+    """h(x) = [range, radial velocity, sin(bearing - pointing)] seen from each node
+    ``nodes[i]`` (x, y) with its beam pointing ``bores[i]``, stacked (3k,), and its Jacobian
+    (3k, 4). Scalar math on lists: k is at most a handful of nodes, where numpy's per-call
+    overhead would cost more than the arithmetic. Each node's rows depend on that node
+    alone, so a subset of nodes gives exactly the subset of rows."""
+    x0, x1, x2, x3 = x
     hx: list[float] = []
     jac: list[tuple[float, float, float, float]] = []
-    bores = pointing_rad.tolist()
-    for (nx, ny), bore in zip(nodes_m.tolist(), bores, strict=True):
+    for (nx, ny), bore in zip(nodes, bores, strict=True):
         dx, dy = x0 - nx, x1 - ny
         r2 = max(dx * dx + dy * dy, 1e-6)
         r = math.sqrt(r2)
@@ -68,10 +70,24 @@ def stacked_measurement(
     return np.array(hx), np.array(jac)
 
 
+@lru_cache(maxsize=16)
+def _identity(n: int) -> np.ndarray:
+    """np.eye(n), made once per size and read only (it is only ever added)."""
+    eye = np.eye(n)
+    eye.flags.writeable = False
+    return eye
+
+
+def _node_of(estimate: NodeEstimate) -> int:
+    return estimate.node
+
+
 class Tracker:
     """CV EKF whose epoch is mid-frame; ``predict`` advances one frame, ``update`` fuses.
 
-    ``nodes_m`` (M, 2): every node's position (an estimate's ``node`` indexes it)."""
+    ``nodes_m`` (M, 2): every node's position (an estimate's ``node`` indexes it). ``x``
+    (4,) and ``P`` (4, 4) are the state and its covariance (filterpy's names); both are
+    replaced, never changed in place, by ``predict``, ``update`` and ``reset_to``."""
 
     def __init__(
         self,
@@ -81,25 +97,28 @@ class Tracker:
         frame_s: float,
         process_noise: float,
     ):
-        from filterpy.kalman import ExtendedKalmanFilter  # imports scipy.stats (~0.3 s)
-
         self.nodes_m = nodes_m
+        self._nodes = np.asarray(nodes_m).tolist()
         self.frame_s = frame_s
         self.q = process_noise
-        self.kf = ExtendedKalmanFilter(dim_x=4, dim_z=3)
-        self.kf.x = np.asarray(prior_state, dtype=float).copy()
-        self.kf.P = np.diag(np.asarray(prior_sigma, dtype=float) ** 2)
+        self.x = np.asarray(prior_state, dtype=float).copy()
+        self.P = np.diag(np.asarray(prior_sigma, dtype=float) ** 2)
         self._first = True
         self._frame_fq = cv_matrices(frame_s, process_noise)
 
     def predict(self) -> None:
-        """Advance to the next mid-frame (the prior is at t = 0, half a frame before)."""
+        """Advance to the next mid-frame (the prior is at t = 0, half a frame before).
+
+        filterpy's ``ExtendedKalmanFilter.predict`` with B = 0, the same numpy calls in the
+        same order (tests/test_tracking.py checks it bit for bit against filterpy): x = F x
+        + B u, where adding B u = 0 turns a -0.0 into 0.0, and P = (F P) F' + Q."""
         if self._first:
-            self.kf.F, self.kf.Q = cv_matrices(0.5 * self.frame_s, self.q)
+            f, q = cv_matrices(0.5 * self.frame_s, self.q)
         else:
-            self.kf.F, self.kf.Q = self._frame_fq
+            f, q = self._frame_fq
         self._first = False
-        self.kf.predict()
+        self.x = np.dot(f, self.x) + 0.0
+        self.P = np.dot(f, self.P).dot(f.T) + q
 
     def update(self, estimates: Iterable[NodeEstimate]) -> int:
         """Fuse every usable estimate (detected, not collided, inside the gate); return count.
@@ -111,69 +130,93 @@ class Tracker:
         updated estimate (Gauss-Newton) so that a prior error of tens of metres against
         millimetre ranges leaves no linearisation error behind, and applies the update at
         the converged point."""
-        x_pred, p_pred = self.kf.x.copy(), self.kf.P
-        usable = [
-            e for e in sorted(estimates, key=lambda e: e.node) if e.detected and not e.collided
-        ]
+        usable = [e for e in estimates if e.detected and not e.collided]
         if not usable:
             return 0
-        idx = np.array([e.node for e in usable])
-        z = np.array([[e.range_m, e.radial_velocity_mps, e.sin_angle] for e in usable])
-        sig = np.array([[e.range_sigma_m, e.velocity_sigma_mps, e.sin_angle_sigma] for e in usable])
-        sig = np.maximum(sig, SIGMA_FLOOR)
-        pointing = np.array([e.pointing_rad for e in usable])
+        if len(usable) > 1:
+            usable.sort(key=_node_of)  # stable: the order sorting all, then filtering gives
+        x_pred, p_pred = self.x, self.P
+        rows = np.array(
+            [
+                (e.range_m, e.radial_velocity_mps, e.sin_angle, e.range_sigma_m)
+                + (e.velocity_sigma_mps, e.sin_angle_sigma)
+                for e in usable
+            ]
+        )
+        z = rows[:, :3]
+        sig = np.maximum(rows[:, 3:], SIGMA_FLOOR)
+        nodes = [self._nodes[e.node] for e in usable]
+        bores = [float(e.pointing_rad) for e in usable]
         # gate each node's measurement (innovation covariance per node, batched)
-        hx, h = stacked_measurement(x_pred, self.nodes_m[idx], pointing)
+        hx, h = stacked_measurement(x_pred.tolist(), nodes, bores)
         hk = h.reshape(-1, 3, 4)
-        sk = hk @ p_pred @ hk.transpose(0, 2, 1) + np.einsum("ki,ij->kij", sig**2, np.eye(3))
+        sk = hk @ p_pred @ hk.transpose(0, 2, 1) + np.einsum("ki,ij->kij", sig**2, _identity(3))
         innov = z - hx.reshape(-1, 3)
         chi2 = np.einsum("ki,ki->k", innov, np.linalg.solve(sk, innov[:, :, None])[:, :, 0])
         keep = chi2 <= GATE_CHI2
-        if not keep.any():
+        count = int(np.count_nonzero(keep))
+        if not count:
             return 0
-        # Whitened: every measurement divided by its sigma, so R = I and the innovation
-        # covariance H P H' + I stays well conditioned even when metres of coasting
-        # uncertainty meet micro-radian angles (the update itself is unchanged).
-        sigma = sig[keep].ravel()
-        z_all = z[keep].ravel() / sigma
-        eye = np.eye(len(z_all))
-        nodes = self.nodes_m[idx[keep]]
-        bores = pointing[keep]
-
-        def linearise(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-            hx, h = stacked_measurement(x, nodes, bores)
-            h = h / sigma[:, None]
-            # measurement predicted at x_pred, linear about x
-            return h, hx / sigma + h @ (x_pred - x)
-
-        # Gauss-Newton until a step is below the tolerance (the relinearisation a final
-        # pass would add is below it); the update linearised at the last point moves x_pred
-        # to exactly that step's result, and its covariance is filterpy's EKF update
-        # (Joseph form, R = I) written out with the gain already at hand.
-        x_i = x_pred
-        for _ in range(IEKF_ITERATIONS):
-            h_i, pred_i = linearise(x_i)
-            ph = p_pred @ h_i.T
-            gain = np.linalg.solve(h_i @ ph + eye, ph.T).T  # P H' S^-1 (S is symmetric)
-            x_next = x_pred + gain @ (z_all - pred_i)
-            if np.max(np.abs(x_next - x_i)) < IEKF_TOLERANCE:
-                break
-            x_i = x_next
-        i_kh = np.eye(4) - gain @ h_i
-        self.kf.x = x_next
-        self.kf.P = i_kh @ p_pred @ i_kh.T + gain @ gain.T
-        return int(np.count_nonzero(keep))
+        if count < len(usable):
+            kept = keep.tolist()
+            nodes = [n for n, k in zip(nodes, kept, strict=True) if k]
+            bores = [b for b, k in zip(bores, kept, strict=True) if k]
+            hx, h = hx.reshape(-1, 3)[keep].ravel(), hk[keep].reshape(-1, 4)
+            z, sig = z[keep], sig[keep]
+        self.x, self.P = _iterated_update(x_pred, p_pred, z, sig, (hx, h), nodes, bores)
+        return count
 
     @property
     def state(self) -> np.ndarray:
-        return self.kf.x.copy()
+        return self.x.copy()
 
     @property
     def covariance(self) -> np.ndarray:
-        return self.kf.P.copy()
+        return self.P.copy()
 
     def reset_to(self, state: np.ndarray, sigma: np.ndarray) -> None:
         """Restart the filter at ``state`` [x, y, vx, vy] with independent errors ``sigma``
         (the epoch stays where it is)."""
-        self.kf.x = np.asarray(state, dtype=float).copy()
-        self.kf.P = np.diag(np.asarray(sigma, dtype=float) ** 2)
+        self.x = np.asarray(state, dtype=float).copy()
+        self.P = np.diag(np.asarray(sigma, dtype=float) ** 2)
+
+
+def _iterated_update(
+    x_pred: np.ndarray,
+    p_pred: np.ndarray,
+    z: np.ndarray,
+    sig: np.ndarray,
+    at_pred: tuple[np.ndarray, np.ndarray],
+    nodes: list[list[float]],
+    bores: list[float],
+) -> tuple[np.ndarray, np.ndarray]:
+    """The iterated EKF update of (``x_pred``, ``p_pred``) with the gated measurements ``z``
+    (k, 3) of sigmas ``sig`` from ``nodes`` / ``bores``; ``at_pred`` is their (h(x), H) at
+    ``x_pred``, the first Gauss-Newton point. Returns the updated (x, P).
+
+    Whitened: every measurement divided by its sigma, so R = I and the innovation
+    covariance H P H' + I stays well conditioned even when metres of coasting uncertainty
+    meet micro-radian angles (the update itself is unchanged). Gauss-Newton until a step is
+    below the tolerance (the relinearisation a final pass would add is below it); the
+    update linearised at the last point moves x_pred to exactly that step's result, and its
+    covariance is filterpy's EKF update (Joseph form, R = I) written out with the gain
+    already at hand."""
+    sigma = sig.ravel()
+    sigma_col = sigma[:, None]
+    z_all = z.ravel() / sigma
+    eye = _identity(len(z_all))
+    x_i = x_pred
+    hx, h = at_pred
+    for i in range(IEKF_ITERATIONS):
+        if i:
+            hx, h = stacked_measurement(x_i.tolist(), nodes, bores)
+        h_i = h / sigma_col
+        pred_i = hx / sigma + h_i @ (x_pred - x_i)  # predicted at x_pred, linear about x_i
+        ph = p_pred @ h_i.T
+        gain = np.linalg.solve(h_i @ ph + eye, ph.T).T  # P H' S^-1 (S is symmetric)
+        x_next = x_pred + gain @ (z_all - pred_i)
+        if np.abs(x_next - x_i).max() < IEKF_TOLERANCE:
+            break
+        x_i = x_next
+    i_kh = _identity(4) - gain @ h_i
+    return x_next, i_kh @ p_pred @ i_kh.T + gain @ gain.T
