@@ -1,6 +1,7 @@
 """A node's own track (crn_hil.tracking.local): aim, loss, search, acquisition, cue."""
 
 import math
+from dataclasses import fields
 from dataclasses import replace as dataclasses_replace
 
 import numpy as np
@@ -192,3 +193,39 @@ def test_raster_order_is_centre_first_and_covers_every_cell():
     assert cells[0] == (0, 0) and len(set(cells)) == len(cells) == 5 * 3
     ring = [max(abs(i) / 2.5, abs(j) / 1.5) for i, j in cells]
     assert ring[1] <= ring[-1]
+
+
+def test_observe_returns_the_estimate_with_only_the_tracks_fields_set(footprint):
+    """observe builds its result with NodeEstimate's constructor from every field as
+    measured (all but the last three) plus the track's three: the same estimate
+    dataclasses.replace gives, through lost, search and tracking frames."""
+    names = [f.name for f in fields(NodeEstimate)]
+    assert names[-3:] == ["dwell_mode", "track_losses", "acquisitions"]
+    track = _track(footprint)
+    for k in range(3 * local.MISS_LIMIT):
+        aim = track.aim(k)
+        measured = _hit(k, aim) if k >= local.MISS_LIMIT else _miss(k, QUIET_W)
+        est = track.observe(measured)
+        assert est == dataclasses_replace(
+            measured,
+            dwell_mode=track.mode,
+            track_losses=track.track_losses,
+            acquisitions=track.acquisitions,
+        )
+    assert track.track_losses == track.acquisitions == 1
+
+
+def test_polar_follows_every_change_of_state(footprint):
+    """The cached polar prediction is the one of the tracker's current x and P: after a
+    predict, an update and a restart it equals a fresh track's on the same state."""
+    track = _track(footprint)
+    fresh = _track(footprint)
+    for change in (
+        lambda t: t.predict(),
+        lambda t: t.update([_hit(1, track.aim(1))]),
+        lambda t: t.reset_to(TARGET + 50.0, PRIOR_SIGMA),
+    ):
+        track._polar()
+        change(track.tracker)
+        fresh.tracker.x, fresh.tracker.P = track.tracker.x.copy(), track.tracker.P.copy()
+        assert track._polar() == fresh._polar()

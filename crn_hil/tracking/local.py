@@ -46,8 +46,9 @@ every estimate the node sends (``track_losses``, ``acquisitions``), with the fra
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, fields
 from functools import lru_cache
+from operator import attrgetter
 
 import numpy as np
 
@@ -58,6 +59,11 @@ from crn_hil.tracking.tracker import Tracker
 SEARCH_SIGMAS = 3.0  # the region a gate and a beam must cover, in sigmas of the prediction
 EXPECT_POST_DB = 16.0  # a detection is expected above this post-integration SINR (Pd ~ 0.99)
 MISS_LIMIT = 5  # expected detections missed in a row after which a track is lost
+#: an estimate's fields as measured: all of NodeEstimate's but the last three (dwell_mode,
+#: track_losses, acquisitions), which its node's own track sets (``LocalTrack.observe``);
+#: the values in field order, for NodeEstimate's constructor (a fraction of
+#: dataclasses.replace's cost)
+_measured = attrgetter(*(f.name for f in fields(NodeEstimate)[:-3]))
 
 
 @dataclass(frozen=True)
@@ -111,6 +117,8 @@ class LocalTrack:
         self.node_m = tuple(float(v) for v in tracker.nodes_m[node])
         self.fp = footprint
         self.prior_sigma = np.asarray(prior_sigma, dtype=float)
+        # (x, P, _polar of them): the last state _polar worked on
+        self._polar_cache: tuple[np.ndarray, np.ndarray, tuple[float, ...]] | None = None
         x = tracker.state
         # the fastest the target can fly, as far as the public prior cue tells
         self.max_speed_mps = math.hypot(x[2], x[3]) + SEARCH_SIGMAS * float(max(prior_sigma[2:]))
@@ -132,15 +140,23 @@ class LocalTrack:
         return self.tracker.state
 
     def _polar(self) -> tuple[float, float, float, float]:
-        """(range m, bearing rad, range sigma m, bearing sigma rad) of the prediction."""
-        x0, x1 = self.tracker.x[:2].tolist()
-        (pxx, pxy), (_, pyy) = self.tracker.P[:2, :2].tolist()
+        """(range m, bearing rad, range sigma m, bearing sigma rad) of the prediction;
+        worked out once per state (the tracker replaces x and P, never changes them in
+        place, so the same objects are the same state)."""
+        x, p = self.tracker.x, self.tracker.P
+        cached = self._polar_cache
+        if cached is not None and cached[0] is x and cached[1] is p:
+            return cached[2]
+        x0, x1 = x[:2].tolist()
+        (pxx, pxy), (_, pyy) = p[:2, :2].tolist()
         dx, dy = x0 - self.node_m[0], x1 - self.node_m[1]
         r = max(math.hypot(dx, dy), 1.0)
         cx, cy = dx / r, dy / r  # radial unit vector; the tangential one is (-cy, cx)
         var_r = cx * cx * pxx + 2 * cx * cy * pxy + cy * cy * pyy
         var_t = cy * cy * pxx - 2 * cx * cy * pxy + cx * cx * pyy
-        return r, math.atan2(dy, dx), math.sqrt(max(var_r, 0.0)), math.sqrt(max(var_t, 0.0)) / r
+        polar = r, math.atan2(dy, dx), math.sqrt(max(var_r, 0.0)), math.sqrt(max(var_t, 0.0)) / r
+        self._polar_cache = (x, p, polar)
+        return polar
 
     def _holds(self) -> bool:
         """The prediction's region fits in one gate and one beam."""
@@ -266,8 +282,8 @@ class LocalTrack:
             self.searching = True
             self.track_losses += 1
             self.step = 0
-        return replace(
-            estimate,
+        return NodeEstimate(
+            *_measured(estimate),
             dwell_mode=self.mode,
             track_losses=self.track_losses,
             acquisitions=self.acquisitions,
