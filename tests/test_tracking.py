@@ -3,6 +3,7 @@
 import math
 
 import numpy as np
+import pytest
 
 from crn_hil.messages import NodeEstimate
 from crn_hil.tracking import tracker
@@ -80,3 +81,23 @@ def test_predict_is_filterpys_bit_for_bit():
         kf.predict()
         assert np.array_equal(t.x, kf.x) and np.array_equal(t.P, kf.P)
         assert t.x.tobytes() == kf.x.tobytes() and t.P.tobytes() == kf.P.tobytes()
+
+
+def test_the_updates_solve_is_numpys_bit_for_bit():
+    """tracker._solve is np.linalg.solve's gufunc called directly: on the shapes the update
+    solves (a stack of 3 x 3 gates against (3, 1); an n x n innovation covariance against
+    a transposed (n, 4) view) the results are the same bytes, and a singular matrix raises
+    LinAlgError as numpy's does."""
+    rng = np.random.default_rng(3)
+    for _ in range(300):
+        k = int(rng.integers(1, 6))
+        a = rng.normal(size=(k, 3, 3)) * 10.0 ** rng.uniform(-6, 6)
+        gates = a @ a.transpose(0, 2, 1) + np.eye(3)
+        b = rng.normal(size=(k, 3, 1))
+        assert tracker._solve(gates, b).tobytes() == np.linalg.solve(gates, b).tobytes()
+        h = rng.normal(size=(3 * k, 4)) * 10.0 ** rng.uniform(-3, 3)
+        ph = np.diag(rng.uniform(0.1, 100.0, 4)) @ h.T
+        s = h @ ph + np.eye(3 * k)
+        assert tracker._solve(s, ph.T).tobytes() == np.linalg.solve(s, ph.T).tobytes()
+    with pytest.raises(np.linalg.LinAlgError, match="Singular matrix"):
+        tracker._solve(np.zeros((1, 3, 3)), np.ones((1, 3, 1)))

@@ -20,6 +20,7 @@ from collections.abc import Iterable
 from functools import lru_cache
 
 import numpy as np
+from numpy.linalg import LinAlgError, _umath_linalg
 
 from crn_hil.messages import NodeEstimate
 
@@ -68,6 +69,19 @@ def stacked_measurement(
         hx.append(math.sin(rel))
         jac.append((-c * dy / r2, c * dx / r2, 0.0, 0.0))
     return np.array(hx), np.array(jac)
+
+
+def _raise_singular(err: str, flag: int) -> None:
+    raise LinAlgError("Singular matrix")
+
+
+@np.errstate(call=_raise_singular, invalid="call", over="ignore", divide="ignore", under="ignore")
+def _solve(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """np.linalg.solve(a, b) for float64 ``a`` (..., M, M) and ``b`` (..., M, K): the gufunc
+    it calls, with the same signature and error state (a singular ``a`` raises
+    LinAlgError), without its per-call checks and conversions, which cost more than the
+    solve at these sizes (3 x 3 to 15 x 15). Bit-identical (tests/test_tracking.py)."""
+    return _umath_linalg.solve(a, b, signature="dd->d")
 
 
 @lru_cache(maxsize=16)
@@ -152,7 +166,7 @@ class Tracker:
         hk = h.reshape(-1, 3, 4)
         sk = hk @ p_pred @ hk.transpose(0, 2, 1) + np.einsum("ki,ij->kij", sig**2, _identity(3))
         innov = z - hx.reshape(-1, 3)
-        chi2 = np.einsum("ki,ki->k", innov, np.linalg.solve(sk, innov[:, :, None])[:, :, 0])
+        chi2 = np.einsum("ki,ki->k", innov, _solve(sk, innov[:, :, None])[:, :, 0])
         keep = chi2 <= GATE_CHI2
         count = int(np.count_nonzero(keep))
         if not count:
@@ -213,7 +227,7 @@ def _iterated_update(
         h_i = h / sigma_col
         pred_i = hx / sigma + h_i @ (x_pred - x_i)  # predicted at x_pred, linear about x_i
         ph = p_pred @ h_i.T
-        gain = np.linalg.solve(h_i @ ph + eye, ph.T).T  # P H' S^-1 (S is symmetric)
+        gain = _solve(h_i @ ph + eye, ph.T).T  # P H' S^-1 (S is symmetric)
         x_next = x_pred + gain @ (z_all - pred_i)
         if np.abs(x_next - x_i).max() < IEKF_TOLERANCE:
             break
