@@ -16,7 +16,7 @@ def best_matching(weights: np.ndarray) -> tuple[int, ...]:
     rows, cols = linear_sum_assignment(w, maximize=True)
     out = np.empty(w.shape[0], dtype=int)
     out[rows] = cols
-    return tuple(int(c) for c in out)
+    return tuple(out.tolist())
 
 
 def utility(weights: np.ndarray, matching: tuple[int, ...] | np.ndarray) -> float:

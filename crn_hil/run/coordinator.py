@@ -62,7 +62,7 @@ class Coordinator:
             frame=frame,
             position_m=(float(x[0]), float(x[1])),
             velocity_mps=(float(x[2]), float(x[3])),
-            covariance=tuple(float(v) for v in p.ravel()),
+            covariance=tuple(p.ravel().tolist()),
             detections=used,
         )
         feedback = self.policy.update(frame, estimates, state, truth_next)

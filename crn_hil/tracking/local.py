@@ -97,12 +97,12 @@ def raster(cells_range: int, cells_beam: int) -> tuple[tuple[int, int], ...]:
     """Offsets (range cell, beam cell) of a search raster of +-``cells_range`` x
     +-``cells_beam`` cells, nearest the centre first (normalised distance, then row order)."""
     a, b = cells_range + 0.5, cells_beam + 0.5
-    cells = [
-        (i, j)
+    keyed = sorted(
+        ((i / a) ** 2 + (j / b) ** 2, i, j)
         for i in range(-cells_range, cells_range + 1)
         for j in range(-cells_beam, cells_beam + 1)
-    ]
-    return tuple(sorted(cells, key=lambda c: ((c[0] / a) ** 2 + (c[1] / b) ** 2, c)))
+    )
+    return tuple((i, j) for _, i, j in keyed)
 
 
 class LocalTrack:
