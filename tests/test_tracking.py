@@ -1,6 +1,9 @@
-"""The EKF's angle model: the sine of the bearing off each node's beam pointing."""
+"""The EKF: the angle model (the sine of the bearing off each node's beam pointing), predict
+and the update's solve bit for bit against filterpy and numpy, and what tracking imports."""
 
 import math
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -101,3 +104,20 @@ def test_the_updates_solve_is_numpys_bit_for_bit():
         assert tracker._solve(s, ph.T).tobytes() == np.linalg.solve(s, ph.T).tobytes()
     with pytest.raises(np.linalg.LinAlgError, match="Singular matrix"):
         tracker._solve(np.zeros((1, 3, 3)), np.ones((1, 3, 1)))
+
+
+def test_tracking_imports_neither_filterpy_nor_scipy_stats():
+    """filterpy is the reference of predict, not a run-time import: a fresh interpreter
+    that steps a Tracker and a LocalTrack, and imports the run summary and metrics, has
+    imported neither filterpy nor scipy.stats (about 0.4 s of a command's start-up)."""
+    probe = (
+        "import sys, numpy as np\n"
+        "import crn_hil.run.summary, crn_hil.run.metrics, crn_hil.tracking.local\n"
+        "from crn_hil.tracking.tracker import Tracker\n"
+        "t = Tracker(np.zeros((1, 2)), np.array([5e3, 0, 0, 100.0]), np.ones(4), 0.05, 0.5)\n"
+        "t.predict()\n"
+        "print(sorted(n for n in ('filterpy', 'scipy.stats') if n in sys.modules))\n"
+    )
+    run = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True)
+    assert run.returncode == 0, run.stderr
+    assert run.stdout.strip() == "[]"
