@@ -2,6 +2,11 @@
 sin angle) measurements. Used by the CC (all nodes) and by every node on its own estimates
 (crn_hil.tracking.local).
 
+The predict step is filterpy's (``ExtendedKalmanFilter.predict``), written out with the same
+numpy calls and checked bit for bit against filterpy in tests/test_tracking.py; filterpy is
+the reference, not a run-time import (importing it pulls in scipy.stats, about 0.4 s of a
+command's start-up).
+
 The angle a node measures is the sine of the target's bearing off its beam's pointing
 direction (monopulse, crn_hil.rf.antenna); every estimate carries the pointing it was
 measured with (``NodeEstimate.pointing_rad``), and the update reads it from there.
