@@ -25,7 +25,12 @@ from collections.abc import Iterable
 from functools import lru_cache
 
 import numpy as np
-from numpy.linalg import LinAlgError, _umath_linalg
+from numpy.linalg import LinAlgError
+
+try:  # numpy's own gufunc behind np.linalg.solve (private: a numpy without it falls back)
+    from numpy.linalg import _umath_linalg
+except ImportError:  # pragma: no cover - every numpy 1.26-2.x has it
+    _umath_linalg = None
 
 from crn_hil.messages import NodeEstimate
 
@@ -86,6 +91,8 @@ def _solve(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     it calls, with the same signature and error state (a singular ``a`` raises
     LinAlgError), without its per-call checks and conversions, which cost more than the
     solve at these sizes (3 x 3 to 15 x 15). Bit-identical (tests/test_tracking.py)."""
+    if _umath_linalg is None:  # pragma: no cover
+        return np.linalg.solve(a, b)
     return _umath_linalg.solve(a, b, signature="dd->d")
 
 
