@@ -27,6 +27,7 @@ points (no scan loss, nothing received from behind the face): an idealised array
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -66,19 +67,45 @@ def in_front(bearing_rad: np.ndarray, pointing_rad: np.ndarray) -> np.ndarray:
     return (np.cos(np.asarray(bearing_rad) - np.asarray(pointing_rad)) > 0).astype(float)
 
 
+@dataclass(frozen=True)
+class Aperture:
+    """A scenario's aperture side D and half spacing D / 2 (m), derived once: the pattern
+    functions take them from here, so an emulator evaluating them every frame does not
+    derive the aperture from the scenario again."""
+
+    side_m: float
+    spacing_m: float
+
+    @classmethod
+    def of(cls, scenario: Scenario) -> Aperture:
+        return cls(aperture_m(scenario), monopulse_spacing_m(scenario))
+
+    def one_way(self, u: np.ndarray, wavelength_m: np.ndarray) -> np.ndarray:
+        """Voltage pattern of the whole aperture (1 on the pointing direction)."""
+        return np.sinc(self.side_m * np.asarray(u) / np.asarray(wavelength_m))
+
+    def half_one_way(self, u: np.ndarray, wavelength_m: np.ndarray) -> np.ndarray:
+        """Voltage pattern of one half of the aperture (amplitude only; see ``half_phase``)."""
+        return np.sinc(self.spacing_m * np.asarray(u) / np.asarray(wavelength_m))
+
+    def half_phase(self, u: np.ndarray, wavelength_m: np.ndarray) -> np.ndarray:
+        """psi = 2 pi (D / 2) u / lambda: phase of half 1 relative to half 0 (rad)."""
+        return 2 * np.pi * self.spacing_m * np.asarray(u) / np.asarray(wavelength_m)
+
+
 def one_way(scenario: Scenario, u: np.ndarray, wavelength_m: np.ndarray) -> np.ndarray:
     """Voltage pattern of the whole aperture (1 on the pointing direction)."""
-    return np.sinc(aperture_m(scenario) * np.asarray(u) / np.asarray(wavelength_m))
+    return Aperture.of(scenario).one_way(u, wavelength_m)
 
 
 def half_one_way(scenario: Scenario, u: np.ndarray, wavelength_m: np.ndarray) -> np.ndarray:
     """Voltage pattern of one half of the aperture (amplitude only; see ``half_phase``)."""
-    return np.sinc(monopulse_spacing_m(scenario) * np.asarray(u) / np.asarray(wavelength_m))
+    return Aperture.of(scenario).half_one_way(u, wavelength_m)
 
 
 def half_phase(scenario: Scenario, u: np.ndarray, wavelength_m: np.ndarray) -> np.ndarray:
     """psi = 2 pi (D / 2) u / lambda: phase of half 1 relative to half 0 (rad)."""
-    return 2 * np.pi * monopulse_spacing_m(scenario) * np.asarray(u) / np.asarray(wavelength_m)
+    return Aperture.of(scenario).half_phase(u, wavelength_m)
 
 
 def two_way_gain(scenario: Scenario, u: np.ndarray, wavelength_m: np.ndarray) -> np.ndarray:

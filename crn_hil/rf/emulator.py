@@ -31,6 +31,8 @@ from crn_hil.rf.waveform import delayed_pulses, lfm_pulse
 from crn_hil.scenario import C_MPS, Scenario
 from crn_hil.seeding import keyed_rng
 
+_HALF_SIGNS = np.array([-1.0, 1.0])  # half 0 at -psi / 2, half 1 at +psi / 2
+
 
 @dataclass(frozen=True, eq=False)
 class FrameTruth:
@@ -90,12 +92,12 @@ class FrameCache:
 
 
 def true_sinr_matrix(
-    scenario: Scenario, geometry: Geometry, tape: TapeFrame, frame: int
+    scenario: Scenario, geometry: Geometry, tape: TapeFrame, frame: int, lam_sq: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
-    """(M, N) true per-sample SINR without collisions, and the (M,) true mid-frame ranges."""
+    """(M, N) true per-sample SINR without collisions, and the (M,) true mid-frame ranges;
+    ``lam_sq`` (1, N) holds the channels' squared wavelengths."""
     ranges = geometry.ranges_m(frame_mid_s(scenario, frame))
-    lam = np.array([scenario.wavelength_m(n) for n in range(scenario.channels.count)])
-    echo = echo_power_w(scenario, ranges[:, None], 1.0) * lam[None, :] ** 2
+    echo = echo_power_w(scenario, ranges[:, None], 1.0) * lam_sq
     return echo / (tape.interference_power_w + scenario.noise_power_w), ranges
 
 
@@ -141,6 +143,11 @@ class Emulator:
         self.nfft = int(2 ** np.ceil(np.log2(2 * self.G)))
         self.pulse_offsets_s = (np.arange(self.P) - (self.P - 1) / 2) * r.pri_s
         self.lam = np.array([scenario.wavelength_m(n) for n in range(scenario.channels.count)])
+        self._lam_sq = self.lam[None, :] ** 2
+        self._aperture = antenna.Aperture.of(scenario)
+        self._rows = np.arange(scenario.network.nodes)
+        self._pulse = lfm_pulse(self.L)
+        self._clutter_gain = 10 ** (r.collision_clutter_db / 10)
         walk_m = scenario.target.speed_mps * self.P * r.pri_s
         self.per_pulse_envelope = walk_m > 0.1 * scenario.range_bin_m
         self._tapes = FrameCache()
@@ -154,7 +161,7 @@ class Emulator:
     def _truth(self, frame: int) -> tuple[np.ndarray, np.ndarray]:
         """(true SINR (M, N), true ranges (M,)) of ``frame``, kept with its tape frame."""
         return self._sinr.get(
-            frame, lambda: true_sinr_matrix(self.s, self.geo, self.tape(frame), frame)
+            frame, lambda: true_sinr_matrix(self.s, self.geo, self.tape(frame), frame, self._lam_sq)
         )
 
     def true_sinr(self, frame: int) -> np.ndarray:
@@ -166,9 +173,10 @@ class Emulator:
         lam = self.lam[ch]
         u = antenna.offset_sine(bearing_rad, pointing_rad)
         front = antenna.in_front(bearing_rad, pointing_rad)
-        whole = antenna.one_way(self.s, u, lam)
-        volt = whole * antenna.half_one_way(self.s, u, lam) * front
-        return u, whole**4 * front, volt, antenna.half_phase(self.s, u, lam)
+        ap = self._aperture
+        whole = ap.one_way(u, lam)
+        volt = whole * ap.half_one_way(u, lam) * front
+        return u, whole**4 * front, volt, ap.half_phase(u, lam)
 
     def _add_echoes(
         self, y: np.ndarray, ch: np.ndarray, gates: np.ndarray, frame: int, amp, phi0, pointing
@@ -222,17 +230,17 @@ class Emulator:
         offsets = rng.integers(0, s.pri_samples, self.P) - gate
         phases = (amp * np.exp(1j * rng.uniform(0, 2 * np.pi, self.P))).astype(np.complex64)
         cube = np.zeros((self.P, self.G), dtype=np.complex64)
-        pulse = lfm_pulse(self.L)
+        pulse = self._pulse
         for p in np.nonzero((offsets > -self.L) & (offsets < self.G))[0]:
             o = int(offsets[p])
             lo, hi = max(o, 0), min(o + self.L, self.G)
             cube[p, lo:hi] = phases[p] * pulse[lo - o : hi - o]
         u = antenna.offset_sine(np.arctan2(d_vec[1], d_vec[0]), pointing)
-        psi = float(antenna.half_phase(s, u, lam))
-        halves = np.exp(0.5j * psi * np.array([-1.0, 1.0])).astype(np.complex64)
-        direct = halves[:, None, None] * cube[None]
-        clutter_w = amp**2 * 10 ** (s.radar.collision_clutter_db / 10)
-        return direct + complex_gaussian(rng, (2, self.P, self.G), clutter_w)
+        psi = float(self._aperture.half_phase(u, lam))
+        halves = np.exp(0.5j * psi * _HALF_SIGNS).astype(np.complex64)
+        out = complex_gaussian(rng, (2, self.P, self.G), amp**2 * self._clutter_gain)
+        out += halves[:, None, None] * cube[None]
+        return out
 
     def step(
         self,
@@ -256,24 +264,26 @@ class Emulator:
         ch = np.array([int(c) for c in channels])
         gt = np.array([int(g) for g in gates])
         pointing = np.array([float(a) for a in pointing_rad])
-        rows = np.arange(m_count)
+        rows = self._rows
         i_w = tape.interference_power_w[rows, ch]
         p_y = sinr[rows, ch] * (i_w + noise_w)
         draws = self._draws.get(frame, lambda: self._receiver_draws(frame, tape))
-        y = draws.noise.copy()
         phi0 = draws.phi0
         amp_i = np.sqrt(tape.node_gain[rows, ch]).astype(np.float32)
-        y += tape.cubes[ch] * amp_i[:, None, None, None]
+        y = tape.cubes.take(ch, axis=0)
+        y *= amp_i[:, None, None, None]
+        y += draws.noise
         amp = np.sqrt(p_y / 2)
         if echo_scale is not None:
             amp = amp * np.array([float(a) for a in echo_scale])
         beam_gain = self._add_echoes(y, ch, gt, frame, amp, phi0, pointing)
         p_coll = np.zeros(m_count)
         collided = np.zeros(m_count, dtype=bool)
+        chl = ch.tolist()
         for m in range(m_count):
             for j in range(m_count):
-                if j != m and ch[j] == ch[m]:
-                    c = self._collision(m, j, int(ch[m]), int(gt[m]), frame, pointing[m])
+                if j != m and chl[j] == chl[m]:
+                    c = self._collision(m, j, chl[m], int(gt[m]), frame, pointing[m])
                     p_coll[m] += float(np.vdot(c[0], c[0]).real) / (self.P * self.G)
                     y[m] += c
                     collided[m] = True
@@ -322,15 +332,17 @@ class Emulator:
             IQBlock(
                 frame=frame,
                 node=m,
-                channel=int(ch[m]),
-                gate_start=int(gt[m]),
-                pointing_rad=float(pointing[m]),
+                channel=c,
+                gate_start=g,
+                pointing_rad=a,
                 cube=cube_q[m],
                 cube_scale=cube_scales[m],
                 listen=listen_q[m],
                 listen_scale=listen_scales[m],
             )
-            for m in range(len(ch))
+            for m, (c, g, a) in enumerate(
+                zip(ch.tolist(), gt.tolist(), pointing.tolist(), strict=True)
+            )
         ]
 
     def _listen(self, tape: TapeFrame, rng: np.random.Generator) -> np.ndarray:

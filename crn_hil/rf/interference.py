@@ -51,7 +51,9 @@ class TapeFrame:
     def cubes(self) -> np.ndarray:
         """Dequantised cubes of every channel, complex64 (N, 2, P, G), read-only."""
         scale = self.scale.astype(np.float32)[:, None, None, None, None]
-        out = (self.iq.astype(np.float32) * scale).view(np.complex64)[..., 0]
+        values = self.iq.astype(np.float32)
+        values *= scale
+        out = values.view(np.complex64)[..., 0]
         out.setflags(write=False)
         return out
 

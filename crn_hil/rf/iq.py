@@ -11,6 +11,8 @@ of ``standard_normal``.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 FULL_SCALE = 32767
@@ -46,7 +48,9 @@ def quantize_many(x: np.ndarray) -> tuple[np.ndarray, list[float]]:
     peak = np.maximum(flat.max(axis=1, initial=0.0), -flat.min(axis=1, initial=0.0))
     scales = [_scale_of(float(p)) for p in peak]
     inv = np.array([np.float32(1.0 / s) for s in scales], dtype=np.float32)
-    q = np.rint(flat * inv[:, None]).astype(np.int16)
+    counts = flat * inv[:, None]
+    q = np.empty(counts.shape, dtype=np.int16)
+    np.rint(counts, out=q, casting="unsafe")  # whole numbers within int16: the cast is exact
     return q.reshape(x.shape + (2,)), scales
 
 
@@ -68,9 +72,9 @@ def complex_gaussian(rng: np.random.Generator, shape: tuple[int, ...], power) ->
     6e-3 rad, is white and ~55 dB below the sample, far under anything a node estimates).
     Costs ~60 % of drawing a float32 uniform plus a uint16 phase per sample.
     """
-    n = int(np.prod(shape))
+    n = math.prod(shape)
     x = rng.bit_generator.random_raw((n + 1) // 2).view(np.uint32)[:n]
-    z = _PHASORS.take(x & _PHASE_MASK)
+    z = _PHASORS.take((x & _PHASE_MASK).view(np.int32))  # < 2**10: int32 is exact
     x >>= np.uint32(PHASE_BITS)
     u = x.astype(np.float32)
     u *= np.float32(-(2.0**-AMPLITUDE_BITS))

@@ -42,11 +42,25 @@ def _minus_two_pi_freqs(nfft: int) -> np.ndarray:
     return out
 
 
+@lru_cache(maxsize=16)
+def _gather_index(count: int, nfft: int, length: int) -> tuple[np.ndarray, np.ndarray]:
+    """Flat-index parts of ``delayed_pulses``' gather: each row's start in the (count, nfft)
+    result, (count, 1), and the output samples 0 .. length - 1, (1, length) (read-only)."""
+    starts = np.arange(count)[:, None] * nfft
+    gate = np.arange(length)[None, :]
+    for a in (starts, gate):
+        a.setflags(write=False)
+    return starts, gate
+
+
 def delay_ramps(delays: np.ndarray, nfft: int) -> np.ndarray:
     """exp(-2j pi f tau) on the ``nfft`` FFT frequencies f (``fft_freqs``) for delays tau in
     [0, 1) samples, complex64 (len, nfft); |phase| <= pi, so float32 keeps it to ~1e-7 rad."""
     phase = np.outer(np.asarray(delays, dtype=np.float32), _minus_two_pi_freqs(nfft))
-    return np.stack([np.cos(phase), np.sin(phase)], axis=-1).view(np.complex64)[..., 0]
+    out = np.empty(phase.shape, dtype=np.complex64)
+    out.real = np.cos(phase)
+    out.imag = np.sin(phase)
+    return out
 
 
 def delayed_pulses(samples: int, nfft: int, delays: np.ndarray, length: int) -> np.ndarray:
@@ -62,9 +76,11 @@ def delayed_pulses(samples: int, nfft: int, delays: np.ndarray, length: int) -> 
     ramp = delay_ramps(delays - whole, nfft)
     ramp *= pulse_spectrum(samples, nfft)
     base = sfft.ifft(ramp, axis=-1, overwrite_x=True)
-    rows = np.arange(len(delays))[:, None] * nfft
-    cols = (np.arange(length)[None, :] - whole.astype(np.int64)[:, None]) % nfft
-    out = base.ravel().take(rows + cols)
+    starts, gate = _gather_index(len(delays), nfft, length)
+    index = gate - whole.astype(np.int64)[:, None]
+    index %= nfft
+    index += starts
+    out = base.ravel().take(index)
     outside = (delays <= -samples) | (delays >= length)
     out[outside] = 0
     return out
