@@ -92,11 +92,12 @@ class FrameCache:
 
 
 def true_sinr_matrix(
-    scenario: Scenario, geometry: Geometry, tape: TapeFrame, frame: int, lam_sq: np.ndarray
+    scenario: Scenario, geometry: Geometry, tape: TapeFrame, target_m: np.ndarray, lam_sq
 ) -> tuple[np.ndarray, np.ndarray]:
-    """(M, N) true per-sample SINR without collisions, and the (M,) true mid-frame ranges;
-    ``lam_sq`` (1, N) holds the channels' squared wavelengths."""
-    ranges = geometry.ranges_m(frame_mid_s(scenario, frame))
+    """(M, N) true per-sample SINR without collisions, and the (M,) true ranges, with the
+    target at ``target_m`` (its mid-frame position); ``lam_sq`` (1, N) holds the channels'
+    squared wavelengths."""
+    ranges = geometry.ranges_to(target_m)
     echo = echo_power_w(scenario, ranges[:, None], 1.0) * lam_sq
     return echo / (tape.interference_power_w + scenario.noise_power_w), ranges
 
@@ -158,11 +159,16 @@ class Emulator:
         """The source's frame, kept for one more frame (the oracle looks one frame ahead)."""
         return self._tapes.get(frame, lambda: self.source.frame(frame))
 
-    def _truth(self, frame: int) -> tuple[np.ndarray, np.ndarray]:
-        """(true SINR (M, N), true ranges (M,)) of ``frame``, kept with its tape frame."""
-        return self._sinr.get(
-            frame, lambda: true_sinr_matrix(self.s, self.geo, self.tape(frame), frame, self._lam_sq)
-        )
+    def _truth(self, frame: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(true SINR (M, N), true ranges (M,), mid-frame target position (2,), read-only)
+        of ``frame``, kept with its tape frame: the step and its truth share the position."""
+        return self._sinr.get(frame, lambda: self._make_truth(frame))
+
+    def _make_truth(self, frame: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        target = self.geo.target_at(frame_mid_s(self.s, frame))
+        target.setflags(write=False)
+        sinr, ranges = true_sinr_matrix(self.s, self.geo, self.tape(frame), target, self._lam_sq)
+        return sinr, ranges, target
 
     def true_sinr(self, frame: int) -> np.ndarray:
         """(M, N) true SINR of ``frame`` without collisions (truth, for the oracle and metrics)."""
@@ -179,10 +185,18 @@ class Emulator:
         return u, whole**4 * front, volt, ap.half_phase(u, lam)
 
     def _add_echoes(
-        self, y: np.ndarray, ch: np.ndarray, gates: np.ndarray, frame: int, amp, phi0, pointing
+        self,
+        y: np.ndarray,
+        ch: np.ndarray,
+        gates: np.ndarray,
+        frame: int,
+        amp,
+        phi0,
+        pointing,
+        mid: np.ndarray,
     ) -> np.ndarray:
         """Add every node's echo to its cube ``y[m]`` (2, P, G), all nodes at once; return
-        the two-way beam power gains (M,).
+        the two-way beam power gains (M,). ``mid`` is the target's mid-frame position.
 
         ``amp`` (M,) is the main-beam amplitude per half, sqrt(P_y / 2). The carrier phase
         follows the true range pulse by pulse (Doppler), the envelope delay too where the
@@ -195,7 +209,6 @@ class Emulator:
         rng_m = np.hypot(
             pos[None, :, 0] - geo.nodes_m[:, 0, None], pos[None, :, 1] - geo.nodes_m[:, 1, None]
         )  # (M, P)
-        mid = geo.target_at(t_mid)
         if self.per_pulse_envelope:
             delay = 2 * rng_m / C_MPS * s.sample_rate_hz - gates[:, None]  # (M, P)
             pulse = delayed_pulses(self.L, self.nfft, delay.ravel(), self.G)
@@ -257,7 +270,7 @@ class Emulator:
         of a detection test); the rest of the block is unchanged."""
         s = self.s
         tape = self.tape(frame)
-        sinr, ranges = self._truth(frame)
+        sinr, ranges, target = self._truth(frame)
         self._check_range(frame, ranges)
         noise_w = s.noise_power_w
         m_count = s.network.nodes
@@ -276,7 +289,7 @@ class Emulator:
         amp = np.sqrt(p_y / 2)
         if echo_scale is not None:
             amp = amp * np.array([float(a) for a in echo_scale])
-        beam_gain = self._add_echoes(y, ch, gt, frame, amp, phi0, pointing)
+        beam_gain = self._add_echoes(y, ch, gt, frame, amp, phi0, pointing, target)
         p_coll = np.zeros(m_count)
         collided = np.zeros(m_count, dtype=bool)
         chl = ch.tolist()
@@ -290,7 +303,7 @@ class Emulator:
         t_mid = frame_mid_s(s, frame)
         truth = FrameTruth(
             frame=frame,
-            target_m=self.geo.target_at(t_mid),
+            target_m=target,
             target_velocity_mps=self.geo.velocity_at(t_mid),
             ranges_m=ranges,
             sinr=sinr,

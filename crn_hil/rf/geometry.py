@@ -56,8 +56,11 @@ class Geometry:
 
     def ranges_m(self, t_s: float | np.ndarray) -> np.ndarray:
         """Range from every node to the target: (M,) or (len(t), M)."""
-        pos = self.target_at(t_s)
-        return np.linalg.norm(pos[..., None, :] - self.nodes_m, axis=-1)
+        return self.ranges_to(self.target_at(t_s))
+
+    def ranges_to(self, position_m: np.ndarray) -> np.ndarray:
+        """Range from every node to ``position_m`` (2,) or (K, 2): (M,) or (K, M)."""
+        return np.linalg.norm(position_m[..., None, :] - self.nodes_m, axis=-1)
 
     def bearings_rad(self, position_m: np.ndarray) -> np.ndarray:
         """(M,) bearing from every node to ``position_m`` (2,), counter-clockwise from +x."""
