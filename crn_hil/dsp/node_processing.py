@@ -20,6 +20,7 @@ from functools import lru_cache
 import numpy as np
 import scipy.fft as sfft
 
+from crn_hil.dsp.main_lobe import MainLobe
 from crn_hil.messages import IQBlock, NodeEstimate
 from crn_hil.rf.antenna import sine_from_phase
 from crn_hil.rf.radar_equation import (
@@ -127,6 +128,7 @@ class NodeProcessor:
         self.spec_conj = np.conj(pulse_spectrum(self.L, self.nr))
         self.freqs = fft_freqs(self.nr)
         self.gain = processing_gain(scenario)
+        self.lobe = MainLobe(scenario)
         self.coll_ratio = 10 ** (det.collision_ratio_db / 10)
         gd, ref = det.guard_cells, det.reference_cells
         # CFAR boxes, half-sizes (Doppler, range): outer minus guard box
@@ -404,24 +406,29 @@ class NodeProcessor:
 
     def _detection(self, block, collided, tau, f, gamma, cross, noise_w, sensed) -> NodeEstimate:
         """The estimate of a detected echo at delay ``tau`` (samples into the gate), Doppler
-        ``f`` (cycles/pulse), sum-beam SINR ``gamma`` and half-1 x conj(half-0) ``cross``."""
+        ``f`` (cycles/pulse), sum-beam SINR ``gamma`` and half-1 x conj(half-0) ``cross``;
+        the angle's sigma carries the main-lobe check (crn_hil.dsp.main_lobe)."""
         s = self.s
         post = gamma * self.gain
         lam = s.wavelength_m(block.channel)
+        range_m = float((block.gate_start + tau) * C_MPS / (2 * s.sample_rate_hz))
+        u = sine_from_phase(s, cmath.phase(cross), lam)
+        crb_u = float(sin_angle_crb(s, post, lam))
         return NodeEstimate(
             frame=block.frame,
             node=block.node,
             channel=block.channel,
             detected=True,
             collided=collided,
-            range_m=float((block.gate_start + tau) * C_MPS / (2 * s.sample_rate_hz)),
+            range_m=range_m,
             radial_velocity_mps=float(-f / s.radar.pri_s * lam / 2),
-            sin_angle=sine_from_phase(s, cmath.phase(cross), lam),
+            sin_angle=u,
             sinr_db=10 * math.log10(gamma),
             post_sinr_db=10 * math.log10(post),
             range_sigma_m=float(range_crb_m(s, post)),
             velocity_sigma_mps=float(velocity_crb_mps(s, post, lam)),
-            sin_angle_sigma=float(sin_angle_crb(s, post, lam)),
+            # outside the main lobe the angle is ambiguous (crn_hil.dsp.main_lobe)
+            sin_angle_sigma=self.lobe.sin_sigma(u, crb_u, gamma * noise_w, range_m, block.channel),
             noise_power_w=noise_w,
             sensed_power_w=sensed,
             gate_start=block.gate_start,
