@@ -87,14 +87,16 @@ class NodeEstimate:
 
 @dataclass(frozen=True)
 class TrackState:
-    """The CC's fused target state after frame ``frame`` (at its mid-frame) and how many
-    node estimates it fused."""
+    """The CC's fused target state after frame ``frame`` (at its mid-frame), how many
+    node estimates it fused, and whether the CC restarted its lost track in this frame
+    (``reinitiated``, crn_hil.tracking.initiation)."""
 
     frame: int
     position_m: tuple[float, float]
     velocity_mps: tuple[float, float]
     covariance: tuple[float, ...]
     detections: int
+    reinitiated: bool = False
 
 
 @dataclass(frozen=True)

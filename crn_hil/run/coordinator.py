@@ -9,6 +9,7 @@ import numpy as np
 
 from crn_hil.messages import Feedback, NodeEstimate, TrackState
 from crn_hil.policies.base import CoordinatorHalf, PolicySetup, TruthAhead
+from crn_hil.tracking.initiation import TrackInitiation
 
 
 @dataclass(frozen=True)
@@ -39,6 +40,7 @@ class Coordinator:
         self.policy = policy
         self.rng = rng
         self.tracker = setup.new_tracker()  # at mid-frame 0
+        self.initiation = TrackInitiation(self.tracker)  # restarts the track when lost
 
     def start(self, truth_0: TruthAhead | None = None) -> Release:
         """Reset the policy half; return frame 0's release. ``truth_0``: the truth of frame
@@ -57,6 +59,7 @@ class Coordinator:
         """Fuse frame ``frame`` (the estimates that came, in node order; each angle off the
         beam its node reports); return the fused state and the release of frame + 1."""
         used = self.tracker.update(estimates)
+        reinitiated = self.initiation.watch(estimates, used)
         x, p = self.tracker.state, self.tracker.covariance
         state = TrackState(
             frame=frame,
@@ -64,6 +67,7 @@ class Coordinator:
             velocity_mps=(float(x[2]), float(x[3])),
             covariance=tuple(float(v) for v in p.ravel()),
             detections=used,
+            reinitiated=reinitiated,
         )
         feedback = self.policy.update(frame, estimates, state, truth_next)
         self.tracker.predict()

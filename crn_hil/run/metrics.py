@@ -66,6 +66,8 @@ def run_level(pf: dict[str, list]) -> dict[str, Any]:
     out["nees_above_chi2_99"] = float(np.mean(np.array(nees) > CHI2_99_4DOF)) if nees else None
     lost = pf.get("track_lost")
     out["track_lost_frames"] = None if lost is None else int(sum(bool(x) for x in lost))
+    restarts = pf.get("cc_reinitiated")
+    out["cc_reinitiations"] = None if restarts is None else int(sum(bool(x) for x in restarts))
     return out
 
 
@@ -168,6 +170,7 @@ def frame_metrics(
         "nees": nees(state, truth),
     }
     metrics["track_lost"] = bool(err > gate_half_width_m(scenario) or any(lost_nodes))
+    metrics["cc_reinitiated"] = bool(state.reinitiated)
     metrics["commit"] = any(msg.kind == COMMIT_KIND for msg in inbox)
     metrics["channels"] = list(channels)
     return metrics

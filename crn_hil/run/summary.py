@@ -59,6 +59,7 @@ def run_entry(result: TrialResult) -> dict[str, Any]:
         "nodes_lost": pf.get("nodes_lost"),
         "nees": pf.get("nees"),
         "track_lost": pf.get("track_lost"),
+        "cc_reinitiated": pf.get("cc_reinitiated"),
     }
     entry.update(result.extras)
     return entry
