@@ -18,10 +18,10 @@ nodes sent and how many of them the update fused — and:
   (its speed plus three sigmas, as the nodes' own search assumes). Only estimates whose
   angle is a main-lobe one (``MAX_FIX_SIN_SIGMA``; a sidelobe echo's angle is widened by
   crn_hil.dsp.main_lobe) give a fix; of those, the one with the smallest cross-range
-  sigma. The fix must agree with the previous loss frame's fix, which the target can
-  have left at most at that speed (a false alarm rarely lands where the last rejected
-  detection could have flown). The filter restarts at the fix with its covariance, and
-  the frame's other estimates are fused into it through the filter's own gate.
+  sigma. The fix starts a tentative track, into which the frame's other estimates are
+  fused through the filter's own gate; it replaces the CC's track once an estimate (of
+  another node in the same frame, or of any node within ``CONFIRM_FRAMES``) falls in its
+  gate, and is dropped otherwise (a single false alarm does not restart the track).
 
 Every restart is counted (``count``; the run's ``cc_reinitiations`` in the summary) and
 flags its frame's ``TrackState.reinitiated``.
@@ -110,14 +110,14 @@ class TrackInitiation:
         """A tentative track at ``fix``, updated with the frame's other estimates; True if
         one of them confirms it at once (two nodes agree)."""
         self.tentative = copy.deepcopy(self.tracker)
-        self.tentative.kf.x, self.tentative.kf.P = fix.state.copy(), fix.covariance.copy()
+        self.tentative.x, self.tentative.P = fix.state.copy(), fix.covariance.copy()
         self.tentative_frame = fix.frame
         return self.tentative.update([e for e in usable if e.node != fix.node]) > 0
 
     def _confirm(self) -> bool:
         """The tentative track becomes the CC's track."""
         assert self.tentative is not None
-        self.tracker.kf.x, self.tracker.kf.P = self.tentative.kf.x, self.tentative.kf.P
+        self.tracker.x, self.tracker.P = self.tentative.x, self.tentative.P
         self.tentative, self.rejected = None, 0
         self.count += 1
         return True
