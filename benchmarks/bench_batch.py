@@ -1,16 +1,21 @@
 """The batched engine against one run at a time, as whole commands, side by side.
 
-    python benchmarks/bench_batch.py [--recording RUN.mcap] [--rounds N]
+    python benchmarks/bench_batch.py [--recording RUN.mcap] [--rounds N] [--frames N]
+                                     [--simulate]
     python benchmarks/bench_batch.py --no-replays --study replays/paper-study.toml
 
 Per round, in turn: the seven policies replayed by seven ``crn-hil replay RUN.mcap
---policy ID`` commands, then ``crn-hil replay RUN.mcap --policy all`` (the batched engine)
-and the same with ``--batch 1`` (one policy after the other, the unbatched path). Each
-line gives the wall and CPU time (user + system of the command and the children it waited
-for, the tape reader included), its peak RSS and the aggregate real-time factor: 7 x the
-recording's frames x frame time / wall time. The batched command's ratio against the
-others is taken round by round. The three ways' summaries are compared run by run: they
-must be the same bytes.
+--policy ID`` commands, then ``crn-hil replay RUN.mcap --policy all --workers 1`` (the
+batched engine in one process), the same with ``--batch 1`` (one policy after the other,
+the unbatched path) and with ``--workers 2`` (the policies cut 4 + 3 over two local
+worker processes, each batched). ``--simulate`` adds ``crn-hil simulate --scenario
+paper --policy all`` with ``--workers 1`` and ``--workers 2`` (the recording's frame
+count, seed 0). ``--frames N``: every command on the first N frames. Each line gives the
+wall and CPU time (user + system of the command and the children it waited for: the tape
+reader and the workers included), its peak RSS (the largest process) and the aggregate
+real-time factor: 7 x frames x frame time / wall time. The ratio against the batched
+command is taken round by round. The replays' summaries are compared run by run, and the
+two simulations' summaries byte for byte: they must be the same bytes.
 
 ``--study RECIPE`` (e.g. replays/paper-study.toml) also runs ``crn-hil report RECIPE``
 from scratch (its recordings in a new temporary directory) batched and with ``--batch 1``,
@@ -65,10 +70,14 @@ def runs_of(path: Path) -> dict[str, str]:
     }
 
 
-def replay_round(cli: list[str], rec: Path, tmp: Path) -> dict[str, tuple[float, float, float]]:
+def replay_round(
+    cli: list[str], rec: Path, tmp: Path, frames: int | None, simulate: bool
+) -> dict[str, tuple[float, float, float]]:
     """One round: the seven single replays (summed; peak = the largest), --policy all
-    batched, --policy all --batch 1; checks the summaries agree."""
-    base = [*cli, "replay", str(rec), "--quiet", "--force"]
+    batched, with --batch 1 and on two workers (and ``simulate``: two simulations);
+    checks the summaries agree."""
+    cut = [] if frames is None else ["--frames", str(frames)]
+    base = [*cli, "replay", str(rec), "--quiet", "--force", *cut]
     singles, single_runs = [0.0, 0.0, 0.0], {}
     for pid in POLICIES:
         out = tmp / f"one-{pid}.json"
@@ -76,15 +85,36 @@ def replay_round(cli: list[str], rec: Path, tmp: Path) -> dict[str, tuple[float,
         singles = [singles[0] + wall, singles[1] + cpu, max(singles[2], rss)]
         single_runs |= runs_of(out)
     got = {"7 single replays": tuple(singles)}
-    for label, extra in (
-        ("--policy all (batched)", []),
-        ("--policy all --batch 1", ["--batch", "1"]),
+    for i, (label, extra) in enumerate(
+        (
+            ("--policy all (batched)", ["--workers", "1"]),
+            ("--policy all --batch 1", ["--workers", "1", "--batch", "1"]),
+            ("--policy all --workers 2", ["--workers", "2"]),
+        )
     ):
-        out = tmp / f"all{len(extra)}.json"
+        out = tmp / f"all{i}.json"
         got[label] = Child.run([*base, "--policy", "all", "--summary-json", str(out), *extra])[:3]
         if runs_of(out) != single_runs:
             sys.exit(f"{label}: its runs are not the single replays' bytes")
+    if simulate:
+        sim = [*cli, "simulate", "--scenario", "paper", "--policy", "all", "--quiet", "--force"]
+        sim += cut or ["--frames", str(_frames(rec))]
+        docs = set()
+        for w in ("1", "2"):
+            out = tmp / f"sim{w}.json"
+            got[f"simulate --workers {w}"] = Child.run(
+                [*sim, "--workers", w, "--summary-json", str(out)]
+            )[:3]
+            docs.add(out.read_bytes())
+        if len(docs) != 1:
+            sys.exit("simulate: --workers 2 did not write the summary of --workers 1")
     return got
+
+
+def _frames(rec: Path) -> int:
+    from crn_hil.io.log.reader import open_run_log
+
+    return open_run_log(rec).scenario.run.frames
 
 
 def study(cli: list[str], recipe: Path, tmp: Path, unbatched: bool) -> None:
@@ -111,14 +141,16 @@ def study(cli: list[str], recipe: Path, tmp: Path, unbatched: bool) -> None:
         print(f"study summaries byte-identical: {same} ({len(sums['batched'])} files)")
 
 
-def replays(cli: list[str], rec: Path, tmp: Path, n_rounds: int) -> None:
+def replays(
+    cli: list[str], rec: Path, tmp: Path, n_rounds: int, cut: int | None, simulate: bool
+) -> None:
     """The replay rounds and their table."""
     from crn_hil.io.log.reader import open_run_log
 
     log = open_run_log(rec)
-    frames, frame_s = log.scenario.run.frames, log.scenario.frame_s
+    frames, frame_s = cut or log.scenario.run.frames, log.scenario.frame_s
     simulated = len(POLICIES) * frames * frame_s
-    rounds = [replay_round(cli, rec, tmp) for _ in range(n_rounds)]
+    rounds = [replay_round(cli, rec, tmp, cut, simulate) for _ in range(n_rounds)]
     print(f"{rec}: {frames} frames of {frame_s * 1e3:.4f} ms; 7 policies = {simulated:.1f} s")
     head = ("wall s", "cpu s", "x real (wall)", "x real (cpu)", "peak MiB", "wall / batched")
     print(f"{'':26s} {head[0]:>8s} {head[1]:>8s} {head[2]:>14s} {head[3]:>13s} "
@@ -131,13 +163,16 @@ def replays(cli: list[str], rec: Path, tmp: Path, n_rounds: int) -> None:
         ratio = statistics.median(r[label][0] / r[batched][0] for r in rounds)
         print(f"{label:26s} {wall:8.2f} {cpu:8.2f} {simulated / wall:13.1f}x "
               f"{simulated / cpu:12.1f}x {rss:9.1f} {ratio:14.2f}x")  # fmt: skip
-    print("summaries: the batched runs, --batch 1 and the single replays are the same bytes")
+    print("summaries: the batched runs, --batch 1, --workers 2 and the single replays are the "
+          "same bytes" + ("; so are the two simulations'" if simulate else ""))  # fmt: skip
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--recording", type=Path, default=None)
     ap.add_argument("--rounds", type=int, default=1)
+    ap.add_argument("--frames", type=int, default=None, help="the first N frames only")
+    ap.add_argument("--simulate", action="store_true", help="also simulate, 1 and 2 workers")
     ap.add_argument("--study", type=Path, default=None, metavar="RECIPE")
     ap.add_argument("--study-batched-only", action="store_true", help="skip its --batch 1 run")
     ap.add_argument("--no-replays", action="store_true", help="skip the replay comparison")
@@ -151,7 +186,7 @@ def main() -> None:
             if rec is None:
                 rec = tmp / "paper.mcap"
                 Child.run([*cli, "record", "--inproc", "--quiet", "--out", str(rec)])
-            replays(cli, rec, tmp, args.rounds)
+            replays(cli, rec, tmp, args.rounds, args.frames, args.simulate)
         if args.study is not None:
             study(cli, args.study.resolve(), tmp, not args.study_batched_only)
     print(f"load average after: {os.getloadavg()}")

@@ -2,6 +2,8 @@
 (per-frame metrics, run-level values and every message of every frame)."""
 
 import hashlib
+import sys
+import threading
 
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
@@ -169,3 +171,86 @@ def test_recipe_batched_equals_one_run_at_a_time(tmp_path):
         docs.append([{k: v for k, v in doc.items() if k != "study"} for _, doc in ran.docs])
     assert len(docs[0]) == 3
     assert docs[0] == docs[1] == docs[2]
+
+
+def test_replay_on_two_workers_writes_the_bytes_of_one(tmp_path):
+    """``replay --policy all --out --workers 2`` (the policies cut 4 + 3 over two forked
+    workers, each writing its own files): every file and the summary are the bytes of
+    ``--workers 1``."""
+    from click.testing import CliRunner
+
+    from crn_hil.cli.main import cli
+
+    rec = tmp_path / "rec.mcap"
+    run = CliRunner().invoke
+    res = run(cli, ["record", "--inproc", "--scenario", "quick", "--frames", "40", "--seed",
+                    "4", "--out", str(rec), "--quiet"])  # fmt: skip
+    assert res.exit_code == 0, res.output
+    assert threading.active_count() == 1  # so the workers are forked (``pool._context``)
+    outs = {}
+    for workers in ("1", "2"):
+        d = tmp_path / f"w{workers}"
+        d.mkdir()
+        res = run(cli, ["replay", str(rec), "--policy", "all", "--out", str(d / "r.mcap"),
+                        "--summary-json", str(d / "s.json"), "--workers", workers,
+                        "--quiet"])  # fmt: skip
+        assert res.exit_code == 0, res.output
+        outs[workers] = {p.name: p.read_bytes() for p in d.iterdir()}
+    assert sorted(outs["1"]) == sorted([f"r-{p}.mcap" for p in POLICIES] + ["s.json"])
+    assert outs["1"] == outs["2"]
+
+
+def test_simulate_on_two_workers_gives_the_summary_of_one(tmp_path):
+    """Three policies x three trials on two workers (5 + 4 runs: trial 1 is cut between
+    them): the summary JSON is the bytes of ``--workers 1``."""
+    from click.testing import CliRunner
+
+    from crn_hil.cli.main import cli
+
+    docs = []
+    for workers in ("1", "2"):
+        out = tmp_path / f"s{workers}.json"
+        res = CliRunner().invoke(cli, ["simulate", "--scenario", "quick", "--frames", "12",
+                                       "--policy", "oracle", "--policy", "h-etp", "--policy",
+                                       "mc", "--trials", "3", "--seed", "7", "--workers",
+                                       workers, "--summary-json", str(out), "--quiet"])  # fmt: skip
+        assert res.exit_code == 0, res.output
+        docs.append(out.read_bytes())
+    assert docs[0] == docs[1]
+
+
+def test_spawned_workers_when_a_thread_is_running(quick):
+    """With another thread alive (or zenoh imported) the pool does not fork
+    (``pool._context``): spawned workers, the same results."""
+    from crn_hil.app.interference import run_on_workers
+    from crn_hil.app.pool import _context
+    from crn_hil.run.simulation import study_runs
+
+    s = quick.with_frames(6)
+    runs = study_runs(["oracle", "mc"], 1, 3)
+    alone, _ = run_on_workers(s, runs, None, workers=1)
+    release = threading.Event()
+    thread = threading.Thread(target=release.wait)
+    thread.start()
+    try:
+        assert _context().get_start_method() == "spawn"
+        spread, _ = run_on_workers(s, runs, None, workers=2)
+    finally:
+        release.set()
+        thread.join()
+    loaded = "zenoh" in sys.modules  # another test of the session may have imported it
+    assert _context().get_start_method() == ("spawn" if loaded else "fork")
+
+    def key(r):
+        return (r.policy, r.trial, r.seed, repr(r.params), repr(r.per_frame), repr(r.extras))
+
+    assert [key(r) for r in spread] == [key(r) for r in alone]
+
+
+def test_split_is_contiguous_and_balanced():
+    from crn_hil.app.pool import split, worker_count
+
+    assert split(list(range(7)), 2) == [[0, 1, 2, 3], [4, 5, 6]]
+    assert split(list(range(3)), 5) == [[0], [1], [2]]
+    assert split(list(range(9)), 3) == [[0, 1, 2], [3, 4, 5], [6, 7, 8]]
+    assert worker_count(8, 3) == 3 and worker_count(1, 7) == 1 and worker_count(None, 0) == 1

@@ -41,3 +41,10 @@ def test_bad_inputs_are_one_line_errors(tmp_path):
         assert res.exit_code == 2, (args, res.output)
         assert res.output.startswith("error: ") and res.output.count("\n") == 1, res.output
         assert "Traceback" not in res.output
+
+
+def test_replay_and_simulate_list_workers_in_their_help():
+    for command in ("replay", "simulate"):
+        res = CliRunner().invoke(cli, [command, "--help"])
+        assert res.exit_code == 0 and "--workers" in res.output, res.output
+        assert "one per CPU" in " ".join(res.output.split())

@@ -342,3 +342,44 @@ def test_batch_with_the_bus_is_refused(recordings, tmp_path):
                "--out", tmp_path / "r.mcap")  # fmt: skip
     assert res.exit_code == 2 and "leave out --batch" in _one_error_line(res)
     assert not list(tmp_path.iterdir())
+
+
+def test_workers_with_the_bus_are_refused(recordings, tmp_path):
+    """--workers splits the policies over local processes: with --bus zenoh (a process
+    group per policy) it is refused as --batch is."""
+    res = _cli("replay", recordings["random"], "--policy", "all", "--bus", "zenoh",
+               "--workers", 2, "--out", tmp_path / "r.mcap")  # fmt: skip
+    assert res.exit_code == 2 and "leave out --workers" in _one_error_line(res)
+    assert not list(tmp_path.iterdir())
+
+
+def test_a_failing_worker_stops_the_replay_and_publishes_nothing(recordings, tmp_path):
+    """The last worker's group (etp, mc, random) cannot write mc's file: the command
+    ends with that one error line, the other worker is stopped before publishing any of
+    its files, no ``.part`` is left and no worker process is left running."""
+    import multiprocessing
+
+    (tmp_path / "r-mc.mcap.part").mkdir()  # where mc's replay would be written
+    res = _cli("replay", recordings["random"], "--policy", "all", "--workers", 2,
+               "--out", tmp_path / "r.mcap", "--summary-json", tmp_path / "s.json",
+               "--quiet")  # fmt: skip
+    assert "r-mc.mcap" in _one_error_line(res)
+    assert [p.name for p in tmp_path.iterdir()] == ["r-mc.mcap.part"]
+    assert multiprocessing.active_children() == []
+
+
+def test_a_damaged_tape_fails_in_the_workers_with_one_error(recordings, tmp_path):
+    """A chunk of the tape changed on disk: found by the workers as they read it (the
+    plan reads only the index), one error line, no file written, nothing left running."""
+    import multiprocessing
+
+    bad = tmp_path / "bad.mcap"
+    data = bytearray(recordings["random"].read_bytes())
+    at = int(len(data) * 0.6)
+    data[at : at + 64] = bytes(b ^ 0xFF for b in data[at : at + 64])
+    bad.write_bytes(bytes(data))
+    res = _cli("replay", bad, "--policy", "all", "--workers", 2, "--out", tmp_path / "r.mcap",
+               "--quiet")  # fmt: skip
+    assert "fails its CRC" in _one_error_line(res)
+    assert [p.name for p in tmp_path.iterdir()] == ["bad.mcap"]
+    assert multiprocessing.active_children() == []

@@ -78,6 +78,46 @@ def run_on_captures(
     return results, [(t, seed, md) for t, (seed, md) in sorted(records.items())]
 
 
+def run_on_workers(
+    scenario: Scenario,
+    runs: Sequence[RunSpec],
+    opened: OpenedCaptures | None,
+    progress: Callable[[int], None] | None = None,
+    batch: int | None = None,
+    workers: int | None = 1,
+) -> tuple[list[TrialResult], list[tuple[int, int, dict[str, Any]]]]:
+    """``run_on_captures`` on ``workers`` local processes (None: one per CPU this process
+    may use; at most one per run): ``runs`` cut into that many contiguous groups
+    (``pool.split``), each run by ``run_on_captures`` in its worker (the captures opened
+    there again), the results put back in the runs' order: the same as one process."""
+    from crn_hil.app.pool import pool_map, split, worker_count
+
+    n = worker_count(workers, len(runs))
+    if n == 1:
+        return run_on_captures(scenario, runs, opened, progress, batch)
+    spec = None if opened is None else opened.spec.to_dict()
+    jobs = [
+        {"scenario": scenario, "runs": group, "interference": spec, "batch": batch}
+        for group in split(runs, n)
+    ]
+    done = pool_map(_captures_job, jobs, n, progress)
+    records: dict[int, tuple[int, dict[str, Any]]] = {}
+    for _, recs in done:  # a trial cut over two groups gives the same record twice
+        records.update((t, (seed, md)) for t, seed, md in recs)
+    results = [r for rs, _ in done for r in rs]
+    return results, [(t, seed, md) for t, (seed, md) in sorted(records.items())]
+
+
+def _captures_job(job: dict[str, Any], progress: Callable[[int], None] | None):
+    """One worker's group of ``run_on_workers`` (the hashes were checked by the parent)."""
+    from crn_hil.rf.capture_spec import CaptureSpec
+
+    spec = job["interference"]
+    spec = None if spec is None else CaptureSpec.from_dict(spec)
+    opened = open_interference(spec, job["scenario"], hashes_checked=True)
+    return run_on_captures(job["scenario"], job["runs"], opened, progress, job["batch"])
+
+
 def planned_capture(
     spec: CaptureSpec | None, scenario: Scenario, seed: int
 ) -> tuple[CapturedInterference, dict[str, Any]] | None:

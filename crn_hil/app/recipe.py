@@ -9,27 +9,24 @@ its own scenario, e.g. the loop profile) and the no-ordering study run in-proces
 synthesised interference. The summaries go to
 ``OUT/summaries/``.
 
-The jobs are top-level functions of plain data so that worker processes (spawned, not
-forked) can run them; results are gathered in job order, so the summaries do not depend
-on which worker finished first. The same jobs go to a Dask cluster with ``--scheduler``
-(``crn_hil.app.cluster.RecipeCluster``), one task per trial or group of in-process runs.
+The jobs are top-level functions of plain data so that worker processes
+(``crn_hil.app.pool``) can run them; results are gathered in job order, so the summaries
+do not depend on which worker finished first. The same jobs go to a Dask cluster with
+``--scheduler`` (``crn_hil.app.cluster.RecipeCluster``), one task per trial or group of
+in-process runs.
 """
 
 from __future__ import annotations
 
 import contextlib
 import json
-import os
 import time
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
-from multiprocessing import get_context
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from tqdm import tqdm
-
 from crn_hil.app.interference import open_interference
+from crn_hil.app.pool import local_cpus, pool_map, progress_bar
 from crn_hil.app.recipe_jobs import Runs, sim_job, trial_job
 from crn_hil.policies import resolve_params
 from crn_hil.run.engine import TrialResult
@@ -43,16 +40,23 @@ if TYPE_CHECKING:
 
 
 class _Here:
-    """The recipe's jobs on this machine: ``workers`` spawned processes (or this one)."""
+    """The recipe's jobs on this machine: ``workers`` local processes (or this one)."""
 
     def __init__(self, workers: int, quiet: bool):
         self.workers, self.quiet = workers, quiet
 
     def trials(self, jobs: list[dict[str, Any]], desc: str) -> list[tuple[list, bool]]:
-        return pool_map(trial_job, jobs, self.workers, desc, self.quiet)
+        return self._map(trial_job, jobs, desc)
 
     def sims(self, jobs: list[dict[str, Any]], desc: str) -> list[list]:
-        return pool_map(sim_job, jobs, self.workers, desc, self.quiet)
+        return self._map(sim_job, jobs, desc)
+
+    def _map(self, fn, jobs: list[dict[str, Any]], desc: str) -> list:
+        """``pool_map`` with a bar of jobs done."""
+        if not jobs:
+            return []
+        with progress_bar(len(jobs), "job", desc, self.quiet) as bar:
+            return pool_map(fn, jobs, self.workers, done=bar.update)
 
 
 def _runner(cluster: ClusterSpec | None, workers: int, quiet: bool, rec_dir: Path, opened):
@@ -62,26 +66,6 @@ def _runner(cluster: ClusterSpec | None, workers: int, quiet: bool, rec_dir: Pat
     from crn_hil.app.cluster import recipe_cluster
 
     return recipe_cluster(cluster, rec_dir, opened, quiet)
-
-
-def pool_map(fn, jobs: list[dict[str, Any]], workers: int, desc: str, quiet: bool) -> list:
-    """``[fn(job) for job in jobs]``, on ``workers`` spawned processes when above 1."""
-    if not jobs:
-        return []
-    with tqdm(total=len(jobs), unit="job", disable=quiet, desc=desc, leave=False) as bar:
-        if workers <= 1 or len(jobs) == 1:
-            out = []
-            for j in jobs:
-                out.append(fn(j))
-                bar.update(1)
-            return out
-        with ProcessPoolExecutor(min(workers, len(jobs)), mp_context=get_context("spawn")) as ex:
-            futures = [ex.submit(fn, j) for j in jobs]
-            out = []
-            for f in futures:  # in job order: deterministic regardless of completion order
-                out.append(f.result())
-                bar.update(1)
-            return out
 
 
 # -- the recipe ----------------------------------------------------------------------------
@@ -183,7 +167,7 @@ def _run_recipe(recipe: Recipe, out: Path, quiet: bool, workers: int | None,
                 batch: int | None) -> RecipeRun:  # fmt: skip
     st = recipe.study
     workers = workers if workers is not None else recipe.workers
-    workers = workers or os.cpu_count() or 1
+    workers = workers or local_cpus()
     params = {p: resolve_params(p, st.params.get(p)) for p in st.policies}
     rec_dir = recipe.recordings or (out / "recordings")
     opened = open_interference(st.interference, st.scenario)  # checked once, before anything

@@ -47,7 +47,8 @@ def _recording_ok(path: Path, scenario: Scenario, seed: int, spec: CaptureSpec |
 
 def _record(path: Path, scenario: Scenario, seed: int, trial: int, policy: str,
             params: dict[str, Any], spec: CaptureSpec | None = None,
-            others: Runs = (), batch: int | None = None) -> list[TrialResult]:  # fmt: skip
+            others: Runs = (), batch: int | None = None,
+            progress=None) -> list[TrialResult]:  # fmt: skip
     """Record one trial in-process (``RunLogWriter`` writes ``path.part`` and renames it
     when complete, so an interrupted study never leaves a partial recording to reuse).
     ``spec``: a capture as the tape (its SHA-512 already checked by the recipe's run).
@@ -69,7 +70,7 @@ def _record(path: Path, scenario: Scenario, seed: int, trial: int, policy: str,
             # as a replay resolves them: the recorded policy from its recorded parameters
             p = resolve_params(pid, (params if pid == policy else {}) | dict(p or {}))
             runs.append(RunInputs(scenario, pid, seed, trial, p, source, geometry))
-        return run_batch(runs, batch=batch)
+        return run_batch(runs, progress, batch)
 
 
 def _spec(job: dict[str, Any]) -> CaptureSpec | None:
@@ -79,9 +80,10 @@ def _spec(job: dict[str, Any]) -> CaptureSpec | None:
     return CaptureSpec.from_dict(d)
 
 
-def trial_job(job: dict[str, Any]) -> tuple[list[TrialResult], bool]:
+def trial_job(job: dict[str, Any], progress=None) -> tuple[list[TrialResult], bool]:
     """Record (or reuse) trial ``t``'s recording and run every wanted (policy, params) on
-    its interference: beside the recording in one batch, or replayed on it together."""
+    its interference: beside the recording in one batch, or replayed on it together.
+    ``progress`` gets 1 per frame of each run."""
     scenario = scenario_from_dict(job["scenario"])
     t, seed, path = job["trial"], job["seed"], Path(job["recording"])
     rec_policy, rec_params = job["record_policy"], job["record_params"]
@@ -94,11 +96,12 @@ def trial_job(job: dict[str, Any]) -> tuple[list[TrialResult], bool]:
     if path.exists():
         _recording_ok(path, scenario, seed, spec)
         # every policy and variant of the trial on one reading of the recording
-        done.update(zip(wanted, replay_runs(path, list(wanted.values()), batch), strict=True))
+        ran = replay_runs(path, list(wanted.values()), batch, progress)
+        done.update(zip(wanted, ran, strict=True))
     else:
         others = {key: run for key, run in wanted.items() if key != rec_key}
         ran = _record(path, scenario, seed, t, rec_policy, rec_params, spec,
-                      list(others.values()), batch)  # fmt: skip
+                      list(others.values()), batch, progress)  # fmt: skip
         done.update(zip([rec_key, *others], ran, strict=True))
         recorded = True
     out = []
@@ -109,9 +112,10 @@ def trial_job(job: dict[str, Any]) -> tuple[list[TrialResult], bool]:
     return out, recorded
 
 
-def sim_job(job: dict[str, Any]) -> list[TrialResult]:
-    """Every (policy, params) of ``job`` in-process on synthesised interference."""
+def sim_job(job: dict[str, Any], progress=None) -> list[TrialResult]:
+    """Every (policy, params) of ``job`` in-process on synthesised interference;
+    ``progress`` gets 1 per frame of each run."""
     scenario = scenario_from_dict(job["scenario"])
     seed, trial = job["seed"], job["trial"]
     runs = [RunInputs(scenario, pid, seed, trial, params) for pid, params in job["runs"]]
-    return run_batch(runs, batch=job.get("batch"))
+    return run_batch(runs, progress, job.get("batch"))

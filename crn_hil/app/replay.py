@@ -163,20 +163,43 @@ def plan_replay(
 
 
 def run_plan(
-    plan: ReplayPlan, progress: Callable[[int], None] | None = None, batch: int | None = None
+    plan: ReplayPlan,
+    progress: Callable[[int], None] | None = None,
+    batch: int | None = None,
+    workers: int | None = 1,
 ) -> list[TrialResult]:
     """Replay every policy of ``plan``: in-process, all policies stepping together on one
     reading of the tape (``crn_hil.run.engine.run_batch``; ``batch`` policies at a time,
     default all within its memory bound, 1 = one after the other), or with ``plan.bus ==
-    "zenoh"`` as distributed processes, one process group per policy."""
+    "zenoh"`` as distributed processes, one process group per policy.
+
+    ``workers``: local processes (None: one per CPU this process may use; at most one per
+    policy); the policies are cut into that many contiguous groups (``pool.split``), each
+    replayed as above in its worker (writing its own ``out`` files) and the results put
+    back in the policies' order: the same results and bytes as one process."""
     if plan.bus == "zenoh":
         return _run_plan_zenoh(plan, progress)
+    from crn_hil.app.pool import pool_map, split, worker_count
+
     runs = [(pid, plan.params[pid], plan.outputs.get(pid)) for pid in plan.policies]
-    return _replay_batch(plan, runs, progress, batch)
+    n = worker_count(workers, len(runs))
+    jobs = [{"plan": plan, "runs": group, "batch": batch} for group in split(runs, n)]
+    return [r for rs in pool_map(_replay_job, jobs, n, progress) for r in rs]
+
+
+def _replay_job(job: dict[str, Any], progress: Callable[[int], None] | None) -> list[TrialResult]:
+    """One worker's group of ``run_plan``: its files are published once every group has
+    run (``pool.commit_gate``), so a failed replay writes none."""
+    from crn_hil.app.pool import commit_gate
+
+    return _replay_batch(job["plan"], job["runs"], progress, job["batch"], commit_gate)
 
 
 def replay_runs(
-    path: str | Path, runs: Sequence[tuple[str, dict[str, Any] | None]], batch: int | None = None
+    path: str | Path,
+    runs: Sequence[tuple[str, dict[str, Any] | None]],
+    batch: int | None = None,
+    progress: Callable[[int], None] | None = None,
 ) -> list[TrialResult]:
     """Replay every (policy id, parameters) of ``runs`` on the recording at ``path``, the
     same policy several times with different parameters if asked (a study's variants),
@@ -191,12 +214,19 @@ def replay_runs(
     for pid, params in runs:
         base = dict(info.params) if pid == info.policy else {}
         jobs.append((pid, resolve_params(pid, base | dict(params or {})), None))
-    return _replay_batch(plan, jobs, None, batch)
+    return _replay_batch(plan, jobs, progress, batch)
 
 
-def _replay_batch(plan: ReplayPlan, runs, progress, batch: int | None) -> list[TrialResult]:
+def _replay_batch(
+    plan: ReplayPlan,
+    runs,
+    progress,
+    batch: int | None,
+    before_publish: Callable[[], None] | None = None,
+) -> list[TrialResult]:
     """``runs``: (policy id, resolved parameters, output path or None) each; one
-    ``RecordedTape`` serves them all."""
+    ``RecordedTape`` serves them all. ``before_publish`` runs after the last frame, before
+    the files take their names (it may raise: then they are deleted)."""
     from crn_hil.io.log.frame_writer import FrameLogger
     from crn_hil.io.log.tape import RecordedTape, recorded_geometry
     from crn_hil.io.log.writer import RunLogWriter
@@ -217,7 +247,10 @@ def _replay_batch(plan: ReplayPlan, runs, progress, batch: int | None) -> list[T
                     logger = FrameLogger(w, plan.scenario, geometry, views_on=plan.views)
                 inputs.append(RunInputs(plan.scenario, pid, plan.seed, info.trial, params, tape,
                                         geometry, logger))  # fmt: skip
-            return run_batch(inputs, progress, batch)
+            results = run_batch(inputs, progress, batch)
+            if before_publish is not None:
+                before_publish()
+            return results
     finally:
         tape.close()
 
@@ -301,6 +334,7 @@ def replay_recording(
     bus: str = "inproc",
     views: bool | None = None,
     batch: int | None = None,
+    workers: int | None = 1,
 ) -> list[TrialResult]:
     """Replay ``policies`` (ids, or "all") on the recording at ``path``.
 
@@ -311,7 +345,8 @@ def replay_recording(
     ``<stem>-<policy>.mcap``); an existing file is refused unless ``force``; ``views``: write
     the Foxglove /viz/* topics (default: if the recording has them). ``progress`` is
     called with 1 per frame replayed. ``batch``: policies stepped together on one reading
-    of the tape (default all, within a memory bound; 1 = one after the other). Returns one
+    of the tape (default all, within a memory bound; 1 = one after the other), in each of
+    ``workers`` local processes (``run_plan``; None = one per CPU). Returns one
     TrialResult per policy, in order. Raises RecordingError / PolicyError / TransportError
     (nothing written) on bad input."""
     plan = plan_replay(
@@ -325,7 +360,7 @@ def replay_recording(
         bus=bus,
         views=views,
     )
-    return run_plan(plan, progress, batch)
+    return run_plan(plan, progress, batch, workers)
 
 
 __all__ = [

@@ -20,7 +20,7 @@ from typing import TYPE_CHECKING, Any
 from crn_hil.app.interference import (
     META_KEY,
     open_interference,
-    run_on_captures,
+    run_on_workers,
     summary_record,
 )
 from crn_hil.errors import PolicyError
@@ -143,15 +143,20 @@ def run_simulation(
     progress: Callable[[int], None] | None = None,
     cluster: ClusterSpec | None = None,
     batch: int | None = None,
+    workers: int | None = 1,
 ) -> dict[str, Any]:
     """Run every (trial, policy); write and return the summary document.
 
     ``cluster``: run them on that Dask scheduler instead of in this process (the same
     summary, byte for byte; ``crn_hil.app.cluster``). ``batch``: runs stepped together in
-    this process (default as many as fit the engine's memory bound; 1 = one by one)."""
+    a process (default as many as fit the engine's memory bound; 1 = one by one).
+    ``workers``: local processes, each given a contiguous part of the study's runs (None:
+    one per CPU this process may use; the same summary, byte for byte)."""
     runs = study_runs(sim.policies, sim.trials, sim.seed, sim.params)
     if cluster is None:
-        results, records = run_on_captures(sim.scenario, runs, sim.interference, progress, batch)
+        results, records = run_on_workers(
+            sim.scenario, runs, sim.interference, progress, batch, workers
+        )
     else:
         from crn_hil.app.cluster import simulate_runs
 

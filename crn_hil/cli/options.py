@@ -41,6 +41,16 @@ batch_option = click.option(
     "bytes as alone). Default: as many as fit in 512 MiB (every run, on the paper "
     "profile); 1 = one run after the other.",
 )
+workers_option = click.option(
+    "--workers",
+    type=click.IntRange(min=0),
+    default=None,
+    metavar="N",
+    help="Local worker processes: the runs are cut into N contiguous groups, each run "
+    "in its own process (in the batched engine, --batch at a time). Default (or 0): one "
+    "per CPU this process may use, at most one per run; 1 = everything in this process. "
+    "The same bytes whatever N.",
+)
 start_time_option = click.option(
     "--start-time",
     default=None,
@@ -174,13 +184,14 @@ def single_policy_params(policy: str, specs: tuple[str, ...]) -> dict[str, Any]:
 
 def frame_bar(desc: str, quiet: bool) -> Callable[[int], contextlib.AbstractContextManager]:
     """A progress-bar opener for ``crn_hil.app`` functions: ``opener(total)`` shows a tqdm
-    bar of ``total`` frames (none with ``quiet``) and yields its update function."""
+    bar of ``total`` frames (none with ``quiet``) and yields its update function (the
+    commands' bar, ``crn_hil.app.pool.progress_bar``: it starts no thread)."""
 
     @contextlib.contextmanager
     def opener(total: int) -> Iterator[Callable[[int], Any]]:
-        from tqdm import tqdm
+        from crn_hil.app.pool import progress_bar
 
-        with tqdm(total=total, unit="frame", disable=quiet, desc=desc, leave=False) as bar:
+        with progress_bar(total, "frame", desc, quiet) as bar:
             yield bar.update
 
     return opener

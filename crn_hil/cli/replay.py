@@ -7,7 +7,7 @@ import time
 import click
 
 from crn_hil.app.replay import BUSES, plan_replay, replay_source, run_plan
-from crn_hil.cli.options import batch_option, param_option, parse_params
+from crn_hil.cli.options import batch_option, param_option, parse_params, workers_option
 from crn_hil.errors import TransportError
 
 
@@ -66,6 +66,7 @@ from crn_hil.errors import TransportError
     help="Write the derived Foxglove /viz/* topics to --out (default: as the recording).",
 )
 @batch_option
+@workers_option
 @click.option("--quiet", is_flag=True, help="No progress bar.")
 def replay(
     recording,
@@ -79,6 +80,7 @@ def replay(
     bus,
     views,
     batch,
+    workers,
     quiet,
 ):
     """Replay channel-selection policies on the interference recorded in RUN.mcap.
@@ -86,8 +88,7 @@ def replay(
     Uses the recording's scenario, geometry, seed and tape (the interference is never
     re-synthesised), runs each policy through the same node and coordinator code, and
     prints a comparison table. The same file, policy and seed give the same bytes."""
-    from tqdm import tqdm
-
+    from crn_hil.app.pool import progress_bar
     from crn_hil.run.summary import build_summary, write_summary
     from crn_hil.study.tables import POLICY_HEADERS, format_table, policy_rows
 
@@ -95,6 +96,11 @@ def replay(
         raise TransportError(
             "--batch steps the policies together in this process; with --bus zenoh each "
             "policy runs as its own process group: leave out --batch (or --bus)"
+        )
+    if workers is not None and bus == "zenoh":
+        raise TransportError(
+            "--workers splits the policies over local processes; with --bus zenoh each "
+            "policy runs as its own process group: leave out --workers (or --bus)"
         )
     t_open = time.perf_counter()
     plan = plan_replay(
@@ -113,8 +119,8 @@ def replay(
         click.echo(note, err=True)
     total = len(plan.policies) * plan.frames
     t0 = time.perf_counter()
-    with tqdm(total=total, unit="frame", disable=quiet, desc="replay", leave=False) as bar:
-        results = run_plan(plan, progress=bar.update, batch=batch)
+    with progress_bar(total, "frame", "replay", quiet) as bar:
+        results = run_plan(plan, progress=bar.update, batch=batch, workers=workers)
     wall = time.perf_counter() - t0
     summary = build_summary(plan.scenario, plan.seed, results)
     summary["replay"] = replay_source(plan)

@@ -20,7 +20,9 @@ from crn_hil.cli.options import (
     scenario_file,
     scenario_option,
     scheduler_options,
+    workers_option,
 )
+from crn_hil.errors import SchedulerError
 
 
 @click.command()
@@ -69,16 +71,16 @@ from crn_hil.cli.options import (
     "default: about four tasks per worker thread).",
 )
 @batch_option
+@workers_option
 @click.option("--quiet", is_flag=True, help="No progress bar.")
 @click.pass_context
 def simulate(
     ctx, scenario_spec, policies, trials, seed, frames, param_specs, interference_paths,
     interference_loop, interference_start, interference_full_scale, study_file, summary_json,
-    force, scheduler, scheduler_timeout, runs_per_task, batch, quiet,
+    force, scheduler, scheduler_timeout, runs_per_task, batch, workers, quiet,
 ):  # fmt: skip
     """Run trials of one or more policies in this process and print a comparison table."""
-    from tqdm import tqdm
-
+    from crn_hil.app.pool import progress_bar
     from crn_hil.app.simulate import (
         plan_simulation,
         plan_study,
@@ -91,6 +93,8 @@ def simulate(
         interference_paths, interference_loop, interference_start, interference_full_scale
     )
     cluster = cluster_spec(scheduler, scheduler_timeout, runs_per_task=runs_per_task, quiet=quiet)
+    if cluster is not None and workers is not None:
+        raise SchedulerError("--workers sets local processes; with --scheduler drop it")
     if study_file is not None:
         refuse_study_with(scenario_spec, policies, spec)
         given = ParameterSource.COMMANDLINE
@@ -111,7 +115,9 @@ def simulate(
             inputs=[scenario_file(scenario_spec)],
         )  # fmt: skip
     total = len(sim.policies) * sim.trials * sim.scenario.run.frames
-    with tqdm(total=total, unit="frame", disable=quiet, desc="simulate", leave=False) as bar:
-        summary = run_simulation(sim, progress=bar.update, cluster=cluster, batch=batch)
+    with progress_bar(total, "frame", "simulate", quiet) as bar:
+        summary = run_simulation(
+            sim, progress=bar.update, cluster=cluster, batch=batch, workers=workers
+        )
     for line in summary_lines(sim, summary):
         click.echo(line)
