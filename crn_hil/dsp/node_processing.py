@@ -109,6 +109,16 @@ def _box_sum(integral: np.ndarray, r0: int, r1: int, c0: int, c1: int, out: np.n
     out += integral[..., r0 : r0 + n, c0 : c0 + m]
 
 
+def _taylor_peak(dt: float, df: float, rd: list) -> tuple[complex, complex]:
+    """Each subarray's peak at the last Newton step's (dt, df) from its value and
+    derivatives ``rd`` at the point the step started (second-order Taylor)."""
+    r0, r1 = (
+        a + b * dt + c * df + 0.5 * d * dt * dt + 0.5 * e * df * df + g * dt * df
+        for a, b, c, d, e, g in rd
+    )
+    return r0, r1
+
+
 def _box_table(index: np.ndarray, count: int, lo: int, hi: int) -> np.ndarray:
     """(count, hi - lo): row ``i`` holds ``index[i + lo : i + hi]``."""
     return index[np.arange(count)[:, None] + np.arange(lo, hi)]
@@ -246,65 +256,93 @@ class NodeProcessor:
         a, b = 0.5 * (e_p - e_m), 0.5 * (e_p - 2 * e_0 + e_m)
         return e_0 + a * u + b * u * u, (a + 2 * b * u) / h, 2 * b / (h * h)
 
-    def _refine(self, spec: np.ndarray, tau: float, f: float) -> tuple[float, float, np.ndarray]:
-        """Joint ML refinement of delay ``tau`` (samples) and Doppler ``f`` (cycles/pulse).
+    def _refine_many(
+        self, spec: np.ndarray, starts: list[tuple[int, float, float]]
+    ) -> list[tuple[float, float, tuple[complex, complex]]]:
+        """Joint ML refinement of delay ``tau`` (samples) and Doppler ``f`` (cycles/pulse) of
+        every block ``i`` of ``spec`` (n, 2, P, nr) with a start ``(i, tau, f)``.
 
         Maximises J = sum_s |r_s(tau, f)|^2 / E(tau), r_s = sum_{p,k} spec[s,p,k]
         e^{2j pi (f_k tau - f p)} / nr (the compressed, Doppler-filtered output at a fractional
         cell), E the in-gate energy of the pulse model, by Newton's method on log J with the
         analytic gradient and Hessian; steps are limited to half a cell and stop
-        below ``NEWTON_TOL``. Returns (tau, f, r), r the (2,) complex peak per subarray at the
-        final point (second-order Taylor from the last evaluation)."""
-        nr, half_bin = self.nr, 0.5 / self.nd
-        r0 = (0j, 0j)
-        dt = df = 0.0
-        rd = None
+        below ``NEWTON_TOL``. Returns (tau, f, r) per start, r the complex peak per subarray
+        at the final point (second-order Taylor from the last evaluation). The blocks step
+        together (one call per array stage for all of them); a block's numbers depend only on
+        its own spectrum and start."""
+        sub = spec[[i for i, _, _ in starts]]  # (m, 2, P, nr)
+        taus = [tau for _, tau, _ in starts]
+        fs = [f for _, _, f in starts]
+        steps: list[tuple[float, float, list] | None] = [None] * len(starts)
+        live = list(range(len(starts)))
         for _ in range(NEWTON_STEPS):
-            et = np.exp(self._j2pi_freqs * tau) * self._a_pows  # (3, nr) c64
-            ef = np.exp(self._mj2pi_pulses * f) * self._b_pows  # (3, P) c64
-            zk = np.matmul(spec, et.T)  # (2, P, 3)
-            rr = np.matmul(ef, zk).tolist()  # (2, 3, 3): [s][l][j] = d^j/dtau d^l/df
-            gt = gf = htt = hff = htf = 0.0
-            rd = []
-            for s in range(SUBARRAYS):
-                (a00, a10, a20), (a01, a11, _), (a02, _, _) = rr[s]
-                r0_, rt, rf = a00 / nr, a10 / nr, a01 / nr
-                rtt, rff, rtf = a20 / nr, a02 / nr, a11 / nr
-                c0 = r0_.conjugate()
-                gt += (c0 * rt).real
-                gf += (c0 * rf).real
-                htt += abs(rt) ** 2 + (c0 * rtt).real
-                hff += abs(rf) ** 2 + (c0 * rff).real
-                htf += (rt.conjugate() * rf).real + (c0 * rtf).real
-                rd.append((r0_, rt, rf, rtt, rff, rtf))
-            # log J = log N - log E(tau): gradient and Hessian of the log
-            n0 = sum(abs(v[0]) ** 2 for v in rd)
-            gt, gf, htt, hff, htf = (
-                2 * gt / n0,
-                2 * gf / n0,
-                2 * htt / n0,
-                2 * hff / n0,
-                2 * htf / n0,
-            )
-            htt, hff, htf = htt - gt * gt, hff - gf * gf, htf - gt * gf
-            e0, e1, e2 = self._gate_energy(tau)
-            gt -= e1 / e0
-            htt -= (e2 * e0 - e1 * e1) / (e0 * e0)
-            det = htt * hff - htf * htf
-            if htt >= 0 or det <= 0:  # not at a concave point: keep the current estimate
-                dt = df = 0.0
+            rr = self._taylor(sub, taus, fs)
+            still = []
+            for j in live:
+                rd, step = self._newton_step(rr[j], taus[j])
+                if step is None:  # not at a concave point: keep the current estimate
+                    steps[j] = (0.0, 0.0, rd)
+                    continue
+                dt, df = step
+                steps[j] = (dt, df, rd)
+                taus[j] += dt
+                fs[j] += df
+                if abs(dt) >= NEWTON_TOL or abs(df) * self.nd >= NEWTON_TOL:
+                    still.append(j)
+            live = still
+            if not live:
                 break
-            dt = min(max(-(hff * gt - htf * gf) / det, -0.5), 0.5)
-            df = min(max(-(htt * gf - htf * gt) / det, -half_bin), half_bin)
-            tau += dt
-            f += df
-            if abs(dt) < NEWTON_TOL and abs(df) * self.nd < NEWTON_TOL:
-                break
-        r0 = tuple(
-            a + b * dt + c * df + 0.5 * d * dt * dt + 0.5 * e * df * df + g * dt * df
-            for a, b, c, d, e, g in rd
+        return [(taus[j], fs[j], _taylor_peak(*steps[j])) for j in range(len(starts))]
+
+    def _taylor(self, sub: np.ndarray, taus: list[float], fs: list[float]) -> list:
+        """Per block j of ``sub`` (m, 2, P, nr): the (2, 3, 3) sums [s][l][j'] of
+        d^j'/dtau d^l/df of sum_{p,k} sub[j,s,p,k] e^{2j pi (f_k tau - f p)} at (taus[j],
+        fs[j]) (not yet divided by nr), as nested lists. complex64 throughout; every block's
+        products are the one-block ones (the same elementwise loops and per-slice matmuls)."""
+        t = np.array(taus, dtype=np.complex64)[:, None]
+        f = np.array(fs, dtype=np.complex64)[:, None]
+        et = np.exp(self._j2pi_freqs * t)[:, None, :] * self._a_pows  # (m, 3, nr)
+        ef = np.exp(self._mj2pi_pulses * f)[:, None, :] * self._b_pows  # (m, 3, P)
+        zk = np.matmul(sub, et.transpose(0, 2, 1)[:, None])  # (m, 2, P, 3)
+        return np.matmul(ef[:, None], zk).tolist()  # (m, 2, 3, 3)
+
+    def _newton_step(self, rr: list, tau: float) -> tuple[list, tuple[float, float] | None]:
+        """One Newton step on log J from the sums ``rr`` (2, 3, 3) of one block at delay
+        ``tau``: the subarrays' (r, r_tau, r_f, r_tautau, r_ff, r_tauf) and the step
+        (dtau, df), None where J is not concave."""
+        nr, half_bin = self.nr, 0.5 / self.nd
+        gt = gf = htt = hff = htf = 0.0
+        rd = []
+        for s in range(SUBARRAYS):
+            (a00, a10, a20), (a01, a11, _), (a02, _, _) = rr[s]
+            r0_, rt, rf = a00 / nr, a10 / nr, a01 / nr
+            rtt, rff, rtf = a20 / nr, a02 / nr, a11 / nr
+            c0 = r0_.conjugate()
+            gt += (c0 * rt).real
+            gf += (c0 * rf).real
+            htt += abs(rt) ** 2 + (c0 * rtt).real
+            hff += abs(rf) ** 2 + (c0 * rff).real
+            htf += (rt.conjugate() * rf).real + (c0 * rtf).real
+            rd.append((r0_, rt, rf, rtt, rff, rtf))
+        # log J = log N - log E(tau): gradient and Hessian of the log
+        n0 = sum(abs(v[0]) ** 2 for v in rd)
+        gt, gf, htt, hff, htf = (
+            2 * gt / n0,
+            2 * gf / n0,
+            2 * htt / n0,
+            2 * hff / n0,
+            2 * htf / n0,
         )
-        return tau, f, np.array(r0)
+        htt, hff, htf = htt - gt * gt, hff - gf * gf, htf - gt * gf
+        e0, e1, e2 = self._gate_energy(tau)
+        gt -= e1 / e0
+        htt -= (e2 * e0 - e1 * e1) / (e0 * e0)
+        det = htt * hff - htf * htf
+        if htt >= 0 or det <= 0:
+            return rd, None
+        dt = min(max(-(hff * gt - htf * gf) / det, -0.5), 0.5)
+        df = min(max(-(htt * gf - htf * gt) / det, -half_bin), half_bin)
+        return rd, (dt, df)
 
     def _buffers(self, n: int) -> tuple[np.ndarray, np.ndarray]:
         """Zero-padded work buffers for ``n`` blocks: fast time (n, 2, P, nr) and Doppler
@@ -336,8 +374,14 @@ class NodeProcessor:
         listen = np.stack([b.listen for b in blocks])
         sensed = _mean_power(listen, np.array([b.listen_scale for b in blocks])).tolist()
         peaks = self._detect_many(pmaps)
+        starts = [(i, *self._peak(pmaps[i], *pk)) for i, pk in enumerate(peaks) if pk is not None]
+        fits: list[tuple[float, float, tuple[complex, complex]] | None] = [None] * len(blocks)
+        for start, fit in zip(
+            starts, self._refine_many(spec, starts) if starts else [], strict=True
+        ):
+            fits[start[0]] = fit
         return [
-            self._estimate(b, peaks[i], spec[i], pmaps[i], energies[i], col_power[i], sensed[i])
+            self._estimate(b, fits[i], energies[i], col_power[i], sensed[i])
             for i, b in enumerate(blocks)
         ]
 
@@ -393,16 +437,14 @@ class NodeProcessor:
     def _estimate(
         self,
         block: IQBlock,
-        peak: tuple[int, int] | None,
-        spec: np.ndarray,
-        pmap: np.ndarray,
+        fit: tuple[float, float, tuple[complex, complex]] | None,
         energy: list[float],
         col_power: list[float],
         sensed: list[float],
     ) -> NodeEstimate:
-        """One block's refinement and estimate from its detected cell ``peak`` (or None)
-        and its arrays: compressed spectrum (2, P, nr), sum-beam power map (nd, valid),
-        pulse energies (P,), column powers (G,), power sensed in every channel (N,)."""
+        """One block's estimate from its refined echo ``fit`` (delay, Doppler, peak per
+        subarray; None: nothing detected), pulse energies (P,), column powers (G,) and power
+        sensed in every channel (N,)."""
         sensed = tuple(sensed)
         energy = sorted(energy)
         median = 0.5 * (energy[(self.P - 1) // 2] + energy[self.P // 2])
@@ -412,15 +454,14 @@ class NodeProcessor:
         # pulses): compare the interference-plus-noise in the gate with what passive
         # listening found in this channel (no radar transmits while nodes listen).
         listened = self.coll_ratio * sensed[block.channel]
-        if peak is None:
+        if fit is None:
             noise_w = total / (2 * self.P * self.G)
             return self._no_detection(block, collided or noise_w > listened, noise_w, sensed)
-        tau, f, r_sub = self._refine(spec, *self._peak(pmap, *peak))
+        tau, f, (r0, r1) = fit
 
         # Interference + noise: the cube's energy minus its projection on the fitted echo
         # (per half |r|^2 / (P E)), per remaining complex degree of freedom. Unlike a
         # mask around the peak, the echo's band-limited tails do not leak into it.
-        r0, r1 = complex(r_sub[0]), complex(r_sub[1])
         pe = self.P * self._gate_energy(tau)[0]
         fit = (abs(r0) ** 2 + abs(r1) ** 2) / pe
         noise_w = max(total - fit, 1e-300) / (2 * self.P * self.G - SUBARRAYS)
