@@ -242,8 +242,9 @@ class NodeProcessor:
             sub = pmaps[pending]
             _, hits = self._cfar(sub)
             best = np.where(hits, sub, -1.0).reshape(len(pending), -1).argmax(axis=1).tolist()
+            found = hits.reshape(len(pending), -1).any(axis=1).tolist()
             for j, i in enumerate(pending):
-                if hits[j].any():
+                if found[j]:
                     out[i] = divmod(best[j], self.valid)
         return out
 
@@ -400,11 +401,11 @@ class NodeProcessor:
         buf, dbuf = self._buffers(n)
         # dequantise straight into the zero-padded FFT buffer; y is its gate part
         bf = buf.view(np.float32)[..., : 2 * self.G]
-        for i, b in enumerate(blocks):
-            bf[i] = b.cube.reshape(bf.shape[1:])
-        bf *= np.array([b.cube_scale for b in blocks], dtype=np.float32)[:, None, None, None]
+        cubes = np.stack([b.cube for b in blocks]).reshape(bf.shape)
+        scales = np.array([b.cube_scale for b in blocks], dtype=np.float32)
+        np.multiply(cubes, scales[:, None, None, None], out=bf)
         yf = buf[..., : self.G].view(np.float32)
-        q = yf * yf
+        q = np.square(yf)
         q = q[:, 0] + q[:, 1]  # (n, P, 2G): I^2 and Q^2, halves summed
         pw = q[..., 0::2] + q[..., 1::2]  # (n, P, G)
         energies = pw.sum(axis=2).tolist()
@@ -415,7 +416,7 @@ class NodeProcessor:
         comp = sfft.ifft(spec, axis=-1)[..., : self.valid]  # (n, 2, P, valid)
         np.add(comp[:, 0], comp[:, 1], out=dbuf[:, : self.P])  # the sum beam
         dv = sfft.fft(dbuf, axis=1).view(np.float32)  # (n, nd, 2 valid)
-        q = dv * dv
+        q = np.square(dv)
         pmaps = (q[..., 0::2] + q[..., 1::2]).astype(np.float64)  # (n, nd, valid)
         return spec, pmaps, energies, col_power
 
@@ -526,6 +527,5 @@ class NodeProcessor:
 def _mean_power(q: np.ndarray, scales: np.ndarray) -> np.ndarray:
     """Mean power per channel of int16 listening blocks (n, N, S, 2) with scales (n,) in
     V/count: (n, N) float64."""
-    f = q.astype(np.float32)
-    power = np.einsum("nksi,nksi->nk", f, f, dtype=np.float64)
+    power = np.einsum("nksi,nksi->nk", q, q, dtype=np.float64)
     return power * (np.asarray(scales, dtype=np.float64) ** 2 / q.shape[-2])[:, None]
