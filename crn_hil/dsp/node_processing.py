@@ -98,15 +98,16 @@ def in_gate_energy_table(samples: int, gate: int, nfft: int) -> np.ndarray:
     return table
 
 
-def _box_sum(integral: np.ndarray, r0: int, r1: int, c0: int, c1: int, out: np.ndarray) -> None:
+def _box_sum(integral: np.ndarray, r0: int, r1: int, c0: int, c1: int, shape) -> np.ndarray:
     """Sum over the box rows [i + r0, i + r1), cols [j + c0, j + c1) of each padded map
-    (the last two axes of ``integral``), into ``out`` (k, n, m)."""
-    n, m = out.shape[1:]
-    np.subtract(
-        integral[..., r1 : r1 + n, c1 : c1 + m], integral[..., r0 : r0 + n, c1 : c1 + m], out=out
+    (the last two axes of ``integral``)."""
+    n, m = shape
+    return (
+        integral[..., r1 : r1 + n, c1 : c1 + m]
+        - integral[..., r0 : r0 + n, c1 : c1 + m]
+        - integral[..., r1 : r1 + n, c0 : c0 + m]
+        + integral[..., r0 : r0 + n, c0 : c0 + m]
     )
-    out -= integral[..., r1 : r1 + n, c0 : c0 + m]
-    out += integral[..., r0 : r0 + n, c0 : c0 + m]
 
 
 def _taylor_peak(dt: float, df: float, rd: list) -> tuple[complex, complex]:
@@ -117,11 +118,6 @@ def _taylor_peak(dt: float, df: float, rd: list) -> tuple[complex, complex]:
         for a, b, c, d, e, g in rd
     )
     return r0, r1
-
-
-def _box_table(index: np.ndarray, count: int, lo: int, hi: int) -> np.ndarray:
-    """(count, hi - lo): row ``i`` holds ``index[i + lo : i + hi]``."""
-    return index[np.arange(count)[:, None] + np.arange(lo, hi)]
 
 
 ECHO_RESIDUAL = 1e-3  # echo-power fraction the echo fit may leave in the noise estimate
@@ -155,16 +151,8 @@ class NodeProcessor:
         cols = np.pad(np.arange(self.valid), hr, mode="symmetric")
         self._pad_index = (rows[:, None] * self.valid + cols[None, :]).ravel()
         self._pad_shape = (len(rows), len(cols))
-        nd, nv, (gd, gr) = self.nd, self.valid, self.half_inner
-        # per Doppler bin / lag: the flat map indices of its boxes' rows / columns
-        self._cell_boxes = (
-            _box_table(rows, nd, 0, 2 * hd + 1) * nv,
-            _box_table(cols, nv, 0, 2 * hr + 1),
-            _box_table(rows, nd, hd - gd, hd + gd + 1) * nv,
-            _box_table(cols, nv, hr - gr, hr + gr + 1),
-        )
-        self._cfar_bufs: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
         # Newton derivative factors: d/dtau -> 2j pi f_k, d/df -> -2j pi p
+        self._pad_rows, self._pad_cols = rows, cols
         self._energy = in_gate_energy_table(self.L, self.G, self.nr).tolist()
         self._bufs: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         a = 2j * np.pi * self.freqs
@@ -178,46 +166,30 @@ class NodeProcessor:
         """Local noise mean of every cell of every map (k, nd, valid) (outer box minus guard
         box) and the detections. Summed-area tables over the padded maps (Doppler wraps,
         range reflects), float64; each map's own axes only, so a map's answer does not
-        depend on the others. The table and box sums go to work buffers kept per ``k``."""
+        depend on the others."""
         hd, hr = self.half_outer
         gd, gr = self.half_inner
         k = len(pmaps)
         rows, cols = self._pad_shape
-        integral, outer, inner = self._cfar_buffers(k)
+        integral = np.zeros((k, rows + 1, cols + 1))
         padded = pmaps.reshape(k, -1).take(self._pad_index, axis=1).reshape(k, rows, cols)
         np.cumsum(padded, axis=1, out=integral[:, 1:, 1:])
         np.cumsum(integral[:, 1:, 1:], axis=2, out=integral[:, 1:, 1:])
-        _box_sum(integral, 0, 2 * hd + 1, 0, 2 * hr + 1, outer)
-        _box_sum(integral, hd - gd, hd + gd + 1, hr - gr, hr + gr + 1, inner)
-        outer -= inner
-        mu = np.divide(outer, self.n_ref)
+        shape = pmaps.shape[1:]
+        outer = _box_sum(integral, 0, 2 * hd + 1, 0, 2 * hr + 1, shape)
+        inner = _box_sum(integral, hd - gd, hd + gd + 1, hr - gr, hr + gr + 1, shape)
+        mu = (outer - inner) / self.n_ref
         return mu, pmaps > self.threshold * mu
 
-    def _cfar_buffers(self, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Summed-area table (k, rows + 1, cols + 1) of ``k`` padded maps, its first row and
-        column zero (never written), and two (k, nd, valid) box-sum buffers."""
-        bufs = self._cfar_bufs.get(k)
-        if bufs is None:
-            rows, cols = self._pad_shape
-            bufs = (
-                np.zeros((k, rows + 1, cols + 1)),
-                np.empty((k, self.nd, self.valid)),
-                np.empty((k, self.nd, self.valid)),
-            )
-            self._cfar_bufs[k] = bufs
-        return bufs
-
-    def _cells_mu(self, pmaps: np.ndarray, kd: np.ndarray, lag: np.ndarray) -> np.ndarray:
-        """The CFAR noise mean of one cell (``kd[i]``, ``lag[i]``) of every map ``pmaps[i]``
-        (same boxes and padding as ``_cfar``; each box summed directly, row-major)."""
-        n = len(pmaps)
-        flat = pmaps.reshape(n, -1)
-        outer_rows, outer_cols, inner_rows, inner_cols = self._cell_boxes
-        idx = (outer_rows[kd][:, :, None] + outer_cols[lag][:, None, :]).reshape(n, -1)
-        outer = np.take_along_axis(flat, idx, axis=1).sum(axis=1)
-        idx = (inner_rows[kd][:, :, None] + inner_cols[lag][:, None, :]).reshape(n, -1)
-        inner = np.take_along_axis(flat, idx, axis=1).sum(axis=1)
-        return (outer - inner) / self.n_ref
+    def _cell_mu(self, pmap: np.ndarray, kd: int, lag: int) -> float:
+        """The CFAR noise mean of one cell (same boxes and padding as ``_cfar``)."""
+        hd, hr = self.half_outer
+        gd, gr = self.half_inner
+        rows, cols = self._pad_rows, self._pad_cols
+        outer = pmap[rows[kd : kd + 2 * hd + 1]][:, cols[lag : lag + 2 * hr + 1]].sum()
+        ri = rows[kd + hd - gd : kd + hd + gd + 1]
+        inner = pmap[ri][:, cols[lag + hr - gr : lag + hr + gr + 1]].sum()
+        return float(outer - inner) / self.n_ref
 
     def _detect_many(self, pmaps: np.ndarray) -> list[tuple[int, int] | None]:
         """Strongest CFAR detection (Doppler bin, lag) of every map (n, nd, valid), or None.
@@ -225,16 +197,12 @@ class NodeProcessor:
         Same answer as ``argmax(where(hits, pmap, -1))`` on each map's full CFAR: if the
         strongest cell passes its own CFAR test it is the strongest detection, so the full
         CFAR maps are computed (in one call) only for the maps where it does not."""
-        n = len(pmaps)
-        flat = pmaps.reshape(n, -1).argmax(axis=1)
-        kd, lag = np.divmod(flat, self.valid)
-        strongest = pmaps.reshape(n, -1)[np.arange(n), flat]
-        passed = (strongest > self.threshold * self._cells_mu(pmaps, kd, lag)).tolist()
         out: list[tuple[int, int] | None] = []
         pending = []
-        for i, (k, g, ok) in enumerate(zip(kd.tolist(), lag.tolist(), passed, strict=True)):
-            if ok:
-                out.append((k, g))
+        for i, flat in enumerate(pmaps.reshape(len(pmaps), -1).argmax(axis=1).tolist()):
+            kd, lag = divmod(flat, self.valid)
+            if pmaps[i, kd, lag] > self.threshold * self._cell_mu(pmaps[i], kd, lag):
+                out.append((kd, lag))
             else:
                 out.append(None)
                 pending.append(i)
@@ -242,9 +210,8 @@ class NodeProcessor:
             sub = pmaps[pending]
             _, hits = self._cfar(sub)
             best = np.where(hits, sub, -1.0).reshape(len(pending), -1).argmax(axis=1).tolist()
-            found = hits.reshape(len(pending), -1).any(axis=1).tolist()
             for j, i in enumerate(pending):
-                if found[j]:
+                if hits[j].any():
                     out[i] = divmod(best[j], self.valid)
         return out
 
