@@ -49,29 +49,6 @@ def _parabolic(y0: float, y1: float, y2: float) -> float:
     return 0.0 if den >= 0 else min(max(0.5 * (y0 - y2) / den, -0.5), 0.5)
 
 
-def newton_peak(
-    coef: np.ndarray, freqs: np.ndarray, x0: float, sign: float, steps: int = 3
-) -> float:
-    """Maximise J(x) = sum_s |sum_k coef[s, k] exp(sign * 2j pi freqs[k] x)|^2 near ``x0``.
-
-    Newton's method on the trigonometric polynomial with analytic derivatives; each step
-    is limited to half a sample so it cannot leave the peak it started on.
-    """
-    w = sign * 2j * np.pi * freqs
-    x = x0
-    for _ in range(steps):
-        e = np.exp(w * x)
-        r0 = coef @ e
-        r1 = coef @ (w * e)
-        r2 = coef @ (w * w * e)
-        d1 = 2 * np.sum(np.real(np.conj(r0) * r1))
-        d2 = 2 * np.sum(np.abs(r1) ** 2 + np.real(np.conj(r0) * r2))
-        if d2 >= 0:
-            break
-        x -= float(np.clip(d1 / d2, -0.5, 0.5))
-    return x
-
-
 NEWTON_STEPS = 6  # joint (delay, Doppler) Newton iterations at most
 # Stop after a step below this (range samples; Doppler FFT bins). Newton converges
 # quadratically here: a step d leaves an error of ~0.05 d^2 (measured on default-scenario
