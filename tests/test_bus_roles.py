@@ -3,6 +3,8 @@ role run as a process reports errors as the CLI does, and nothing outside the CL
 
 import ast
 import signal
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -80,6 +82,22 @@ def _imports(path: Path) -> set[str]:
         elif isinstance(node, ast.Import):
             out.update(a.name for a in node.names)
     return out
+
+
+@pytest.mark.parametrize("role", ["node", "coordinator", "emulator", "recorder", "hub"])
+def test_role_help_imports_no_roles(role):
+    """``crn-hil <role> --help`` parses its options without importing the roles, Zenoh or
+    NumPy (the roles are imported when the command runs)."""
+    code = (
+        "import sys\n"
+        "from crn_hil.cli.bus_processes import bus_group\n"
+        f"bus_group().main([{role!r}, '--help'], standalone_mode=False)\n"
+        "heavy = [m for m in ('zenoh', 'numpy', 'crn_hil.io.bus.roles') if m in sys.modules]\n"
+        "print('HEAVY', heavy)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    assert "HEAVY []" in out.stdout
 
 
 def test_only_the_cli_imports_the_cli():

@@ -4,6 +4,8 @@ Each command only parses options and calls its role's function in ``crn_hil.io.b
 (``node_main(conf, ...)`` and so on; ``conf`` says where the Zenoh session goes:
 ``--connect`` a hub as a client, or as a peer with ``--peer-listen``; or ``--listen`` to
 be the hub/router). The forkserver children of ``crn-hil record`` call the same functions.
+The roles (and with them NumPy, Zenoh and the actors) are imported only when a command
+runs, so that ``--help`` is quick.
 ``crn-hil record`` starts them all on loopback; started by hand they can run on several
 machines around one hub (docs/distributed.md).
 """
@@ -27,12 +29,10 @@ from crn_hil.cli.options import (
     start_time_option,
 )
 from crn_hil.errors import CaptureError, CrnHilError, RecordingError
-from crn_hil.io.bus import protocol, roles
-from crn_hil.io.bus.roles import BusConf
+from crn_hil.io.bus.defaults import DEFAULT_FRAME_TIMEOUT_S, DEFAULT_STARTUP_TIMEOUT_S
 from crn_hil.io.bus.security import Credentials, tls_from_options
 from crn_hil.io.bus.transport import DEFAULT_CONNECT_TIMEOUT_S
 from crn_hil.io.log import DEFAULT_CHUNK_SIZE
-from crn_hil.io.log.run_info import make_run_info
 
 
 def _auth_options(f):
@@ -70,6 +70,8 @@ def _bus_options(command):
 
     @functools.wraps(command)
     def with_conf(*args, connect, listen, connect_timeout, peer_listen, creds, lease, **kwargs):
+        from crn_hil.io.bus.roles import BusConf
+
         conf = BusConf(connect, listen, connect_timeout, peer_listen, creds, lease)
         return command(*args, conf=conf, **kwargs)
 
@@ -147,7 +149,7 @@ def _timeouts(f):
     return click.option(
         "--frame-timeout",
         type=click.FloatRange(min=0.01),
-        default=protocol.DEFAULT_FRAME_TIMEOUT_S,
+        default=DEFAULT_FRAME_TIMEOUT_S,
         show_default=True,
         help="Seconds to wait for a silent node in one frame before going on without it.",
     )(f)
@@ -160,6 +162,8 @@ def _timeouts(f):
 @_bus_options
 def node(node_id, run_id, replay, conf, lifeline):
     """One radar node: channel selection (its policy half) and DSP of its IQ."""
+    from crn_hil.io.bus import roles
+
     roles.sigterm_as_interrupt()
     roles.node_main(
         conf,
@@ -178,7 +182,7 @@ def node(node_id, run_id, replay, conf, lifeline):
 @click.option(
     "--startup-timeout",
     type=click.FloatRange(min=0.1),
-    default=protocol.DEFAULT_STARTUP_TIMEOUT_S,
+    default=DEFAULT_STARTUP_TIMEOUT_S,
     show_default=True,
     help="Seconds to wait for every process's liveliness token before frame 0.",
 )
@@ -191,6 +195,8 @@ def node(node_id, run_id, replay, conf, lifeline):
 )
 def coordinator(run_id, replay, conf, lifeline, frame_timeout, startup_timeout, realtime, wait_for):
     """The central coordinator: readiness, lockstep, fusion (EKF), the policy's CC half."""
+    from crn_hil.io.bus import roles
+
     roles.sigterm_as_interrupt()
     roles.coordinator_main(
         conf,
@@ -211,6 +217,8 @@ def coordinator(run_id, replay, conf, lifeline, frame_timeout, startup_timeout, 
 @_timeouts
 def emulator(run_id, replay, conf, lifeline, frame_timeout):
     """The RF front-end emulator: every node's IQ, the interference tape and truth."""
+    from crn_hil.io.bus import roles
+
     roles.sigterm_as_interrupt()
     roles.emulator_main(
         conf,
@@ -284,6 +292,8 @@ def recorder(
     lifeline,
 ):
     """The recorder: serves the run info, writes every message of the run to FILE.mcap."""
+    from crn_hil.io.bus import roles
+
     roles.sigterm_as_interrupt()
     spec = capture_spec(
         interference_paths, interference_loop, interference_start, interference_full_scale
@@ -296,6 +306,7 @@ def recorder(
         info = Path(run_info)
     else:
         from crn_hil.app.interference import META_KEY, planned_capture
+        from crn_hil.io.log.run_info import make_run_info
 
         scenario = resolve_scenario(scenario_spec, frames, start_time)
         params = single_policy_params(policy, param_specs)
@@ -332,8 +343,10 @@ def recorder(
 @_lease_option
 def hub(listen, creds, lease):
     """A Zenoh router (the hub) for processes started by hand; Ctrl-C stops it."""
+    from crn_hil.io.bus import roles
+
     roles.sigterm_as_interrupt()
-    roles.hub_main(BusConf(listen=listen, creds=creds, lease_s=lease), echo=click.echo)
+    roles.hub_main(roles.BusConf(listen=listen, creds=creds, lease_s=lease), echo=click.echo)
 
 
 class _BusGroup(click.Group):

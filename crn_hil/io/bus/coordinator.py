@@ -20,10 +20,12 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from crn_hil.errors import TransportError
-from crn_hil.io.bus.protocol import (
+from crn_hil.io.bus.defaults import (
     DEFAULT_DRAIN_TIMEOUT_S,
     DEFAULT_FRAME_TIMEOUT_S,
     DEFAULT_STARTUP_TIMEOUT_S,
+)
+from crn_hil.io.bus.protocol import (
     MAX_BACKLOG_FRAMES,
     POLL_S,
     PeerLost,

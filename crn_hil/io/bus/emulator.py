@@ -9,8 +9,8 @@ from __future__ import annotations
 
 import time
 
+from crn_hil.io.bus.defaults import DEFAULT_FRAME_TIMEOUT_S
 from crn_hil.io.bus.protocol import (
-    DEFAULT_FRAME_TIMEOUT_S,
     PeerLost,
     Presence,
     RunContext,

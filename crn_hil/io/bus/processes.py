@@ -36,8 +36,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from crn_hil.errors import TransportError
+from crn_hil.io.bus.defaults import DEFAULT_FRAME_TIMEOUT_S
 from crn_hil.io.bus.group import Failure, ProcessGroup, forkserver_running, keep_logs
-from crn_hil.io.bus.protocol import DEFAULT_FRAME_TIMEOUT_S
 from crn_hil.io.bus.roles import BusConf, RoleCall
 from crn_hil.io.bus.security import OPEN, Credentials, write_run_auth_file
 from crn_hil.io.bus.transport import ZenohTransport, unix_endpoint

@@ -53,9 +53,6 @@ from crn_hil.run.setup import RunSetup
 from crn_hil.scenario import Scenario, scenario_from_dict
 
 POLL_S = 0.2
-DEFAULT_FRAME_TIMEOUT_S = 10.0
-DEFAULT_STARTUP_TIMEOUT_S = 60.0
-DEFAULT_DRAIN_TIMEOUT_S = 60.0
 # the recorder reports its progress every WRITTEN_EVERY frames; the CC releases no frame
 # more than MAX_BACKLOG_FRAMES ahead of it (~260 kB of tape and IQ per frame queue there)
 WRITTEN_EVERY = 25

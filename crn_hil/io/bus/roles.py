@@ -29,6 +29,7 @@ from crn_hil.errors import CrnHilError, RecordingError, TransportError
 from crn_hil.io.bus import lifeline as life
 from crn_hil.io.bus import protocol
 from crn_hil.io.bus.coordinator import run_coordinator
+from crn_hil.io.bus.defaults import DEFAULT_FRAME_TIMEOUT_S, DEFAULT_STARTUP_TIMEOUT_S
 from crn_hil.io.bus.emulator import run_emulator
 from crn_hil.io.bus.node import run_node
 from crn_hil.io.bus.recorder import run_recorder
@@ -138,8 +139,8 @@ def coordinator_main(
     run_id: str,
     *,
     replay: str | Path | None = None,
-    frame_timeout_s: float = protocol.DEFAULT_FRAME_TIMEOUT_S,
-    startup_timeout_s: float = protocol.DEFAULT_STARTUP_TIMEOUT_S,
+    frame_timeout_s: float = DEFAULT_FRAME_TIMEOUT_S,
+    startup_timeout_s: float = DEFAULT_STARTUP_TIMEOUT_S,
     realtime: bool = False,
     wait_for: tuple[str, ...] = (),
     lifeline: int | None = None,
@@ -170,7 +171,7 @@ def emulator_main(
     run_id: str,
     *,
     replay: str | Path | None = None,
-    frame_timeout_s: float = protocol.DEFAULT_FRAME_TIMEOUT_S,
+    frame_timeout_s: float = DEFAULT_FRAME_TIMEOUT_S,
     lifeline: int | None = None,
 ) -> None:
     """The RF front-end emulator: every node's IQ, the interference tape and truth.
