@@ -148,6 +148,12 @@ def record(
     serve_port,
 ):
     """Run one trial of a policy and record every message to FILE.mcap (opens in Foxglove)."""
+    if not inproc and start_method == "forkserver":
+        # the server's imports (NumPy, SciPy, Zenoh, the roles) run on the other core
+        # while this process imports its own and plans the run
+        from crn_hil.io.bus.group import forkserver_running
+
+        forkserver_running()
     from crn_hil.app.record import (
         BusOptions,
         LogOptions,

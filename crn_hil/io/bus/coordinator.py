@@ -321,11 +321,11 @@ def run_coordinator(
         fused, hold = loop.gather(k)
         truth_next = loop.wait_truth(k + 1) if needs_truth and k + 1 < frames else None
         state, next_release = cc.step(k, fused, truth_next)
-        t.publish(ctx.key(topics.STATE), codec.encode(state))
         late_s = loop.pace(t0 + (k + 1) * ctx.scenario.frame_s) if realtime else 0.0
-        if k + 1 < frames:  # the lockstep path first; the recorder's copy after it
+        if k + 1 < frames:  # the lockstep path first; the recorder's state and header after it
             loop.hold_for_recorder(k + 1, drain_timeout_s)  # let a slow recorder catch up
             loop.release(next_release)
+        t.publish(ctx.key(topics.STATE), codec.encode(state))  # before frame_done: in order
         loop.frame_done(release, fused, hold, late_s)
         release = next_release
     loop.drain(drain_timeout_s)

@@ -25,11 +25,14 @@ import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from crn_hil.errors import TransportError
 from crn_hil.files import part_path
 from crn_hil.io.bus.lifeline import INTERRUPTED, Lifeline
-from crn_hil.io.bus.roles import RoleCall, run_as_process
+
+if TYPE_CHECKING:  # the roles (NumPy, Zenoh, the actors) load in the forkserver, not here
+    from crn_hil.io.bus.roles import RoleCall
 
 GRACE_S = 10.0  # SIGTERM -> SIGKILL: time for the recorder to finish its file
 STATUS_WAIT_S = 1.0  # a child gone without a status: how long its exit code may take
@@ -108,6 +111,8 @@ def _child_main(call: RoleCall, log: str, lifeline) -> None:
     os.dup2(fd, 2)
     os.close(fd)
     signal.signal(signal.SIGINT, signal.default_int_handler)
+    from crn_hil.io.bus.roles import run_as_process  # preloaded by the server
+
     call = dataclasses.replace(call, kwargs=call.kwargs | {"lifeline": lifeline.detach()})
     try:
         code = run_as_process(call)

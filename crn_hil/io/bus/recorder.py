@@ -15,8 +15,10 @@ every frame that missed its deadline and by how much.
 
 from __future__ import annotations
 
+import os
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 from crn_hil.io.bus.protocol import (
@@ -226,6 +228,26 @@ def _js(d) -> str:
     return js(d).decode()
 
 
+def lower_priority(by: int) -> None:
+    """Lower the CPU priority (raise the nice value) of every thread of this process,
+    Zenoh's included, by ``by``: on Linux each thread has its own nice value, and
+    ``os.nice`` changes only the caller's."""
+    if by <= 0:
+        return
+    try:
+        tids = [int(p.name) for p in Path("/proc/self/task").iterdir()]
+    except OSError:
+        tids = []
+    if not tids:
+        os.nice(by)
+        return
+    for tid in tids:
+        try:
+            os.setpriority(os.PRIO_PROCESS, tid, os.getpriority(os.PRIO_PROCESS, tid) + by)
+        except OSError:  # a thread that has just ended
+            continue
+
+
 def run_recorder(
     t: Transport,
     w: RunLogWriter,
@@ -235,9 +257,12 @@ def run_recorder(
     views_on: bool = True,
     shutdown_timeout_s: float = 10.0,
     tee: Tee | None = None,
+    nice: int = 0,
 ) -> RecorderReport:
     """Serve the run info, record the run's topics, finish the file, ack the drain.
 
+    ``nice``: lower this process's CPU priority by that much once it has announced itself
+    (``lower_priority``): the others' start-up waits for this one's, the run does not.
     ``w`` must be started. On any exit (also Ctrl-C / SIGTERM) the file is finished, so it
     holds every frame completed so far."""
     t.serve(ctx.key(topics.RUN_INFO_PATH), codec.encode(ctx.info))
@@ -247,6 +272,7 @@ def run_recorder(
     inbound = Inbound(ctx, presence, "recorder")  # the sender and content check of every put
     rec = BusRecorder(w, ctx, views_on, tee)
     presence.announce()
+    lower_priority(nice)
     shut_key, written_key, reported = ctx.ctl("shutdown"), ctx.ctl("written"), 0
     interrupted: str | None = "stopped before the end of the run"
     try:

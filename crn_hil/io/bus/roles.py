@@ -17,7 +17,6 @@ it ended; such a child also prints nothing but its errors.
 
 from __future__ import annotations
 
-import os
 import signal
 import sys
 from collections.abc import Callable
@@ -218,23 +217,22 @@ def recorder_main(
     """The recorder: serves the run info, writes every message of the run to ``out``.
 
     ``info``: the run's RunInfo, or the file it is encoded in (as ``record`` hands it to its
-    children). ``nice``: lower this process's CPU priority first, so the session's threads
-    inherit it (the recorder is off the lockstep path and catches up in its waits)."""
+    children). ``nice``: lower the CPU priority of every thread of this process by that much
+    once it is up (the recorder is off the lockstep path and catches up in its waits; its
+    start-up is on the path of every process's, so it runs at full priority)."""
     with life.held(lifeline):
-        if nice:
-            os.nice(nice)
         if isinstance(info, Path):
             info = codec.decode("crn_hil.RunInfo", info.read_bytes())
         if out.exists() and not force:
             raise RecordingError(f"{out} already exists; pass --force to overwrite it")
         ctx = protocol.RunContext.from_info(info, _replay_geometry(replay))
         rep = _record(conf, info, ctx, out, force, chunk_size, compression, views_on,
-                      serve_port, echo if lifeline is None else None)  # fmt: skip
+                      serve_port, nice, echo if lifeline is None else None)  # fmt: skip
     if lifeline is None:
         echo(f"recorded {rep.frames} frames, {rep.messages} messages -> {out}")
 
 
-def _record(conf, info, ctx, out, force, chunk_size, compression, views_on, serve_port, echo):
+def _record(conf, info, ctx, out, force, chunk_size, compression, views_on, serve_port, nice, echo):
     """The recorder's session and file around ``run_recorder``; ``echo`` None: quiet."""
     with (
         conf.open("recorder") as t,
@@ -250,7 +248,8 @@ def _record(conf, info, ctx, out, force, chunk_size, compression, views_on, serv
             live = LiveView(serve_port)
             (echo or _echo)(f"live view: open {live.url} in Foxglove", err=True)
         try:
-            return run_recorder(t, w, ctx, views_on=views_on, tee=live.log if live else None)
+            tee = live.log if live else None
+            return run_recorder(t, w, ctx, views_on=views_on, tee=tee, nice=nice)
         finally:
             if live is not None:
                 live.close()
