@@ -17,7 +17,6 @@ it ended; such a child also prints nothing but its errors.
 
 from __future__ import annotations
 
-import os
 import signal
 import sys
 from collections.abc import Callable
@@ -29,6 +28,7 @@ from crn_hil.errors import CrnHilError, RecordingError, TransportError
 from crn_hil.io.bus import lifeline as life
 from crn_hil.io.bus import protocol
 from crn_hil.io.bus.coordinator import run_coordinator
+from crn_hil.io.bus.defaults import DEFAULT_FRAME_TIMEOUT_S, DEFAULT_STARTUP_TIMEOUT_S
 from crn_hil.io.bus.emulator import run_emulator
 from crn_hil.io.bus.node import run_node
 from crn_hil.io.bus.recorder import run_recorder
@@ -138,8 +138,8 @@ def coordinator_main(
     run_id: str,
     *,
     replay: str | Path | None = None,
-    frame_timeout_s: float = protocol.DEFAULT_FRAME_TIMEOUT_S,
-    startup_timeout_s: float = protocol.DEFAULT_STARTUP_TIMEOUT_S,
+    frame_timeout_s: float = DEFAULT_FRAME_TIMEOUT_S,
+    startup_timeout_s: float = DEFAULT_STARTUP_TIMEOUT_S,
     realtime: bool = False,
     wait_for: tuple[str, ...] = (),
     lifeline: int | None = None,
@@ -170,7 +170,7 @@ def emulator_main(
     run_id: str,
     *,
     replay: str | Path | None = None,
-    frame_timeout_s: float = protocol.DEFAULT_FRAME_TIMEOUT_S,
+    frame_timeout_s: float = DEFAULT_FRAME_TIMEOUT_S,
     lifeline: int | None = None,
 ) -> None:
     """The RF front-end emulator: every node's IQ, the interference tape and truth.
@@ -217,23 +217,22 @@ def recorder_main(
     """The recorder: serves the run info, writes every message of the run to ``out``.
 
     ``info``: the run's RunInfo, or the file it is encoded in (as ``record`` hands it to its
-    children). ``nice``: lower this process's CPU priority first, so the session's threads
-    inherit it (the recorder is off the lockstep path and catches up in its waits)."""
+    children). ``nice``: lower the CPU priority of every thread of this process by that much
+    once it is up (the recorder is off the lockstep path and catches up in its waits; its
+    start-up is on the path of every process's, so it runs at full priority)."""
     with life.held(lifeline):
-        if nice:
-            os.nice(nice)
         if isinstance(info, Path):
             info = codec.decode("crn_hil.RunInfo", info.read_bytes())
         if out.exists() and not force:
             raise RecordingError(f"{out} already exists; pass --force to overwrite it")
         ctx = protocol.RunContext.from_info(info, _replay_geometry(replay))
         rep = _record(conf, info, ctx, out, force, chunk_size, compression, views_on,
-                      serve_port, echo if lifeline is None else None)  # fmt: skip
+                      serve_port, nice, echo if lifeline is None else None)  # fmt: skip
     if lifeline is None:
         echo(f"recorded {rep.frames} frames, {rep.messages} messages -> {out}")
 
 
-def _record(conf, info, ctx, out, force, chunk_size, compression, views_on, serve_port, echo):
+def _record(conf, info, ctx, out, force, chunk_size, compression, views_on, serve_port, nice, echo):
     """The recorder's session and file around ``run_recorder``; ``echo`` None: quiet."""
     with (
         conf.open("recorder") as t,
@@ -249,7 +248,8 @@ def _record(conf, info, ctx, out, force, chunk_size, compression, views_on, serv
             live = LiveView(serve_port)
             (echo or _echo)(f"live view: open {live.url} in Foxglove", err=True)
         try:
-            return run_recorder(t, w, ctx, views_on=views_on, tee=live.log if live else None)
+            tee = live.log if live else None
+            return run_recorder(t, w, ctx, views_on=views_on, tee=tee, nice=nice)
         finally:
             if live is not None:
                 live.close()
