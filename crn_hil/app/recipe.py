@@ -2,9 +2,10 @@
 
 Every trial's interference is recorded once (in-process, ``FrameLogger`` without the
 Foxglove views) to the recipe's ``recordings`` directory, or an existing recording there
-is reused; every policy (and the trade-off variants) is then replayed on it with
-``replay_recording``. With the recipe's ``interference`` (a SigMF capture) each trial's
-tape is recorded from the capture, calibrated on that trial's geometry. The long run (on
+is reused; every policy (and the trade-off variants) is then replayed on it, all in one
+lockstep batch (``recipe_jobs.trial_job``). With the recipe's ``interference`` (a SigMF
+capture) each trial's tape is recorded from the capture, calibrated on that trial's
+geometry. The long run (on
 its own scenario, e.g. the loop profile) and the no-ordering study run in-process on
 synthesised interference. The summaries go to
 ``OUT/summaries/``.

@@ -175,14 +175,14 @@ class Emulator:
         return self._truth(frame)[0]
 
     def _beam(self, ch: np.ndarray, bearing_rad: np.ndarray, pointing_rad: np.ndarray):
-        """(u, two-way power gain, per-half two-way voltage, half-1 phase psi) per node."""
+        """(two-way power gain, per-half two-way voltage, half-1 phase psi) per node."""
         lam = self.lam[ch]
         u = antenna.offset_sine(bearing_rad, pointing_rad)
         front = antenna.in_front(bearing_rad, pointing_rad)
         ap = self._aperture
         whole = ap.one_way(u, lam)
         volt = whole * ap.half_one_way(u, lam) * front
-        return u, whole**4 * front, volt, ap.half_phase(u, lam)
+        return whole**4 * front, volt, ap.half_phase(u, lam)
 
     def _add_echoes(
         self,
@@ -217,7 +217,7 @@ class Emulator:
             r_mid = np.hypot(mid[0] - geo.nodes_m[:, 0], mid[1] - geo.nodes_m[:, 1])
             delay = 2 * r_mid / C_MPS * s.sample_rate_hz - gates  # (M,)
             pulse = delayed_pulses(self.L, self.nfft, delay, self.G)[:, None]  # (M, 1, G)
-        _, gain, volt, psi = self._beam(ch, geo.bearings_rad(mid), pointing)
+        gain, volt, psi = self._beam(ch, geo.bearings_rad(mid), pointing)
         # half 0 sees the echo at phase -psi / 2, half 1 at +psi / 2
         phase = phi0[:, None] - 4 * np.pi * rng_m / lam[:, None] - 0.5 * psi[:, None]
         carrier = (np.exp(1j * phase) * (amp * volt)[:, None]).astype(np.complex64)  # (M, P)
