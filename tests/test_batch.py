@@ -254,3 +254,22 @@ def test_split_is_contiguous_and_balanced():
     assert split(list(range(3)), 5) == [[0], [1], [2]]
     assert split(list(range(9)), 3) == [[0, 1, 2], [3, 4, 5], [6, 7, 8]]
     assert worker_count(8, 3) == 3 and worker_count(1, 7) == 1 and worker_count(None, 0) == 1
+
+
+def test_a_worker_whose_parent_died_stops(monkeypatch):
+    """A worker stops at its next progress batch or gate wait once its parent is gone (a
+    SIGKILLed command): nobody would open the gate or read its result."""
+    import multiprocessing
+    import os
+
+    import pytest
+
+    from crn_hil.app import pool
+
+    link = (None, multiprocessing.get_context("fork").Event(), None)
+    monkeypatch.setattr(pool, "_link", link)
+    monkeypatch.setattr(pool, "_parent", os.getppid())
+    pool._check_stop()  # the parent is alive and nothing asked to stop
+    monkeypatch.setattr(pool, "_parent", os.getppid() + 1)  # another parent: ours is gone
+    with pytest.raises(pool.Stopped):
+        pool._check_stop()

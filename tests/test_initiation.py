@@ -124,3 +124,7 @@ def test_an_unconfirmed_tentative_track_is_dropped():
     far = lambda k: [_estimate(k, 1, offset_m=(-400.0, 0.0))]  # noqa: E731
     _run(w, range(REJECTED_FRAMES, REJECTED_FRAMES + CONFIRM_FRAMES), far)
     assert w.count == 0
+    # the first tentative track (frame REJECTED_FRAMES - 1) timed out after CONFIRM_FRAMES
+    # and the far detection of that frame started the one now waiting
+    assert w.tentative is not None
+    assert w.tentative_frame == REJECTED_FRAMES + CONFIRM_FRAMES - 1

@@ -82,12 +82,20 @@ def split(items: Sequence, parts: int) -> list[list]:
 
 # -- in a worker ----------------------------------------------------------------------------
 _link: tuple[Any, Any, Any] | None = None  # (progress queue, stop, commit) in a worker
+_parent = 0  # the pid of this worker's parent (a changed ppid: the parent has died)
 
 
 def _init_worker(link: tuple[Any, Any, Any]) -> None:
-    global _link
+    global _link, _parent
     signal.signal(signal.SIGINT, _interrupted)
-    _link = link
+    _link, _parent = link, os.getppid()
+
+
+def _check_stop() -> None:
+    """Raise ``Stopped`` if the pool is stopping or this worker's parent has died (a
+    SIGKILLed or SIGTERMed command: nobody would ever open the gate or read a result)."""
+    if _link[1].is_set() or os.getppid() != _parent:
+        raise Stopped("stopped: another job failed or the command was interrupted")
 
 
 def _interrupted(signum, frame) -> None:
@@ -110,9 +118,8 @@ class _Ticker:
             self.flush()
 
     def flush(self) -> None:
-        q, stop, _ = _link
-        if stop.is_set():
-            raise Stopped("stopped: another job failed or the command was interrupted")
+        q = _link[0]
+        _check_stop()
         if self.count:
             q.put(("frames", self.index, self.count))
             self.count = 0
@@ -140,11 +147,10 @@ def commit_gate() -> None:
     if _ticker is None:
         return
     _ticker.flush()
-    q, stop, commit = _link
+    q, _, commit = _link
     q.put(("ready", _ticker.index, 0))
     while not commit.wait(_POLL_S):
-        if stop.is_set():
-            raise Stopped("stopped: another job failed or the command was interrupted")
+        _check_stop()
 
 
 # -- in this process ------------------------------------------------------------------------
@@ -227,7 +233,10 @@ def _watch(futures: list[Future], link, progress, done) -> bool:
             finished += 1
             if done is not None:
                 done(1)
-        if not commit.is_set() and all(i in ready or f.done() for i, f in enumerate(futures)):
+        # a job counts as done for the gate only if it succeeded: one that failed since the
+        # check above must not open it
+        finished_ok = [f.done() and f.exception() is None for f in futures]
+        if not commit.is_set() and all(i in ready or ok for i, ok in enumerate(finished_ok)):
             commit.set()
     return any(f.exception() is not None for f in futures)
 

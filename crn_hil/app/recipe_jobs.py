@@ -62,7 +62,7 @@ def _record(path: Path, scenario: Scenario, seed: int, trial: int, policy: str,
     if opened is not None:
         source, info.extra[META_KEY] = trial_source(opened, scenario, seed)
     geometry = make_geometry(scenario, seed)
-    with RunLogWriter(path, force=True) as w:
+    with RunLogWriter(path, force=True, keep_partial=False) as w:
         w.start(info)
         logger = FrameLogger(w, scenario, geometry, views_on=False)
         runs = [RunInputs(scenario, policy, seed, trial, params, source, geometry, logger)]

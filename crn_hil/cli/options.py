@@ -48,8 +48,9 @@ workers_option = click.option(
     metavar="N",
     help="Local worker processes: the runs are cut into N contiguous groups, each run "
     "in its own process (in the batched engine, --batch at a time). Default (or 0): one "
-    "per CPU this process may use, at most one per run; 1 = everything in this process. "
-    "The same bytes whatever N.",
+    "per CPU this process may use, at most one per run (for replay: one per policy); "
+    "1 = everything in this process. Each worker holds its own batch (--batch's memory "
+    "bound applies per worker), so peak memory grows with N. The same bytes whatever N.",
 )
 start_time_option = click.option(
     "--start-time",

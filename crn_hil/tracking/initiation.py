@@ -15,13 +15,15 @@ nodes sent and how many of them the update fused — and:
   angle place the target (position error sigma_r along the line of sight, r sigma_u /
   cos(angle) across it), its radial velocity gives the velocity along the line of sight,
   and across it the velocity is unknown up to the fastest speed the public prior cue allows
-  (its speed plus three sigmas, as the nodes' own search assumes). Only estimates whose
+  (its speed plus three sigmas of the CC's first state, the prior cue predicted to
+  mid-frame 0: within 0.03 % of what the nodes' own search assumes). Only estimates whose
   angle is a main-lobe one (``MAX_FIX_SIN_SIGMA``; a sidelobe echo's angle is widened by
-  crn_hil.dsp.main_lobe) give a fix; of those, the one with the smallest cross-range
-  sigma. The fix starts a tentative track, into which the frame's other estimates are
-  fused through the filter's own gate; it replaces the CC's track once an estimate (of
-  another node in the same frame, or of any node within ``CONFIRM_FRAMES``) falls in its
-  gate, and is dropped otherwise (a single false alarm does not restart the track).
+  crn_hil.dsp.main_lobe) give a fix; of those, the one with the smallest position sigma
+  (its covariance's largest axis). The fix starts a tentative track, into which the
+  frame's other estimates are fused through the filter's own gate; it replaces the CC's
+  track once an estimate (of another node in the same frame, or of any node within
+  ``CONFIRM_FRAMES``) falls in its gate, and is dropped otherwise (a single false alarm
+  does not restart the track).
 
 Every restart is counted (``count``; the run's ``cc_reinitiations`` in the summary) and
 flags its frame's ``TrackState.reinitiated``.
@@ -92,7 +94,8 @@ class TrackInitiation:
     def __init__(self, tracker: Tracker):
         self.tracker = tracker
         x, p = tracker.state, tracker.covariance
-        #: the fastest the target can fly, as far as the public prior cue tells
+        #: the fastest the target can fly: the CC's first state (the public prior cue,
+        #: predicted to mid-frame 0) plus three sigmas of its velocity
         self.max_speed_mps = math.hypot(x[2], x[3]) + 3.0 * math.sqrt(max(p[2, 2], p[3, 3]))
         self.rejected = 0  # loss frames since the last frame that fused an estimate
         self.tentative: Tracker | None = None  # a restart waiting for its confirmation
@@ -123,8 +126,8 @@ class TrackInitiation:
         return True
 
     def watch(self, estimates: Sequence[NodeEstimate], fused: int) -> bool:
-        """After frame ``frame``'s update (``fused`` of ``estimates`` accepted) and before
-        the tracker is predicted: count a loss frame, start, confirm or drop a tentative
+        """After a frame's update (``fused`` of ``estimates`` accepted) and before the
+        tracker is predicted: count a loss frame, start, confirm or drop a tentative
         restart; True if the track was restarted in this frame."""
         usable = [e for e in estimates if e.detected and not e.collided]
         if fused > 0:
