@@ -28,7 +28,11 @@ from typing import Any
 
 from crn_hil.errors import CrnHilError
 
-ORPHAN_GRACE_S = 0.8  # parent gone -> SIGTERM to itself; then this long to finish up
+# parent gone -> SIGTERM to itself; then this long to finish up. The recorder, at a lowered
+# priority while every other process also shuts down on 2 cores, once took longer than
+# 0.8 s to write its file's summary and rename it (a SIGKILLed record then left only the
+# .part); 3 s leaves it room, and a role that is done exits at once anyway.
+ORPHAN_GRACE_S = 3.0
 EXIT_ORPHANED = 137  # the status of a child that did not finish up within the grace
 MAX_STATUS_BYTES = 1 << 16
 INTERRUPTED = 130
