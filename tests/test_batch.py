@@ -2,12 +2,16 @@
 (per-frame metrics, run-level values and every message of every frame)."""
 
 import hashlib
+import multiprocessing
+import os
 import sys
 import threading
 
+import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from crn_hil.app import pool
 from crn_hil.io.log import codec
 from crn_hil.policies import policy_ids
 from crn_hil.rf.geometry import make_geometry
@@ -259,13 +263,6 @@ def test_split_is_contiguous_and_balanced():
 def test_a_worker_whose_parent_died_stops(monkeypatch):
     """A worker stops at its next progress batch or gate wait once its parent is gone (a
     SIGKILLed command): nobody would open the gate or read its result."""
-    import multiprocessing
-    import os
-
-    import pytest
-
-    from crn_hil.app import pool
-
     link = (None, multiprocessing.get_context("fork").Event(), None)
     monkeypatch.setattr(pool, "_link", link)
     monkeypatch.setattr(pool, "_parent", os.getppid())
